@@ -1,0 +1,40 @@
+# fjm: two commands a newcomer needs, `make demo` and `make test`; both rely on `make setup`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+PKGS   := fjm_description fjm_sim fjm_controller fjm_bridge
+STAMP  := $(VENV)/.fjm-setup
+
+# DDS stays on loopback for everything started from here; override ROS_DOMAIN_ID if you like.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+
+.PHONY: setup demo test test-fast bench firmware clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(foreach p,$(PKGS),$(p)/setup.py)
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --disable-pip-version-check -q --upgrade pip
+	$(BIN)/python -m pip install --disable-pip-version-check -q -r requirements.txt
+	$(BIN)/python -m pip install --disable-pip-version-check -q --no-deps $(foreach p,$(PKGS),-e ./$(p))
+	touch $@
+
+# The main job: sim, controller, setpoint and recorder as separate processes, then the report.
+demo: setup
+	$(BIN)/fjm-run --scenario paper-step --out out/demo
+
+test: setup firmware
+	$(BIN)/python -m pytest -q tests $(foreach p,$(PKGS),$(p)/test)
+
+firmware:
+	$(MAKE) -C fjm_bridge/firmware
+
+bench: setup
+	$(BIN)/python scripts/bench_core.py
+	$(BIN)/python scripts/bench_stack.py
+	$(BIN)/python scripts/bench_bridge.py
+
+clean:
+	rm -rf $(VENV) build install log out
+	$(MAKE) -C fjm_bridge/firmware clean

@@ -1,0 +1,4 @@
+all:
+	@echo "firmware: nothing yet"
+clean:
+	@true

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>fjm_bridge</name>
+  <version>0.1.0</version>
+  <description>Serial bridge to the STM32 (COBS + CRC-16 protocol), MCU firmware sources and device emulator.</description>
+  <maintainer email="fjm@example.org">fjm developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>fjm_description</exec_depend>
+  <exec_depend>fjm_sim</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-serial</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Adaptive finite-time synergetic controller, estimator, trajectories, metrics, nodes and tools."""

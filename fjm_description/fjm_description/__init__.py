@@ -1,0 +1,1 @@
+"""Flexible-joint manipulator: plant and gain configuration, typed loader, URDF."""
