@@ -17,7 +17,7 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),$(p)/setup.py)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q --upgrade pip
 	$(BIN)/python -m pip install --disable-pip-version-check -q -r requirements.txt
-	$(BIN)/python -m pip install --disable-pip-version-check -q --no-deps $(foreach p,$(PKGS),-e ./$(p))
+	$(BIN)/python -m pip install --disable-pip-version-check -q --no-deps --config-settings editable_mode=compat $(foreach p,$(PKGS),-e ./$(p))
 	touch $@
 
 # The main job: sim, controller, setpoint and recorder as separate processes, then the report.

@@ -29,64 +29,102 @@ class ReferenceSample(NamedTuple):
         return all(math.isfinite(v) for v in self)
 
 
-# Septic (7th-order) boundary-value fit: the coefficients c4..c7 of
-# p(tau) = sum c_i tau^i, scaled by T^i, solve M b = r for the end conditions.
-_M_INV = np.linalg.inv(np.array([[1, 1, 1, 1], [4, 5, 6, 7],
-                                 [12, 20, 30, 42], [24, 60, 120, 210]], float)).tolist()
+def _fit_matrix_inverse(m: int) -> list:
+    """Inverse of the end-condition matrix of a degree 2m-1 polynomial (unit duration)."""
+    rows = []
+    for order in range(m):
+        row = []
+        for i in range(m, 2 * m):
+            f = 1.0
+            for k in range(order):
+                f *= i - k
+            row.append(f)
+        rows.append(row)
+    return np.linalg.inv(np.array(rows)).tolist()
+
+
+_M_INV = {4: _fit_matrix_inverse(4), 5: _fit_matrix_inverse(5)}
 
 
 class Polynomial:
     """``p(tau) = sum_i c[i] tau^i`` on ``tau in [0, duration]``, held at its end value after."""
 
-    __slots__ = ('c', 'duration')
+    __slots__ = ('c', 'duration', '_d')
 
     def __init__(self, coefficients: Sequence[float], duration: float):
         self.c = [float(v) for v in coefficients]
         self.duration = float(duration)
+        # coefficient lists of the value and its first four derivatives, for Horner
+        self._d = []
+        c = self.c
+        for _ in range(5):
+            self._d.append(c[::-1])
+            c = [i * ci for i, ci in enumerate(c)][1:] or [0.0]
 
     def sample(self, tau: float) -> ReferenceSample:
         """Value and four derivatives at ``tau`` (s), clamped to ``[0, duration]``."""
-        c = self.c
         tau = 0.0 if tau < 0.0 else self.duration if tau > self.duration else tau
-        # Horner for the value and each derivative (degree 7 at most)
-        n = len(c)
         out = []
-        for order in range(5):
+        for rev in self._d:
             acc = 0.0
-            for i in range(n - 1, order - 1, -1):
-                f = 1.0
-                for m in range(order):
-                    f *= i - m
-                acc = acc * tau + f * c[i]
+            for ci in rev:
+                acc = acc * tau + ci
             out.append(acc)
         return ReferenceSample(*out)
 
 
-def septic(start: Sequence[float], end: Sequence[float], duration: float) -> Polynomial:
-    """Septic polynomial from ``start`` to ``end`` in ``duration`` seconds.
+def boundary_polynomial(start: Sequence[float], end: Sequence[float], duration: float,
+                        derivatives: int = 4) -> Polynomial:
+    """Polynomial of degree ``2*derivatives - 1`` matching ``derivatives`` values at both ends.
 
-    ``start`` and ``end`` are ``(position, velocity, acceleration, jerk)``
-    (missing trailing entries are 0). Matching four derivatives at both ends
-    makes the reference, and so the voltage of the law, continuous.
+    ``start``/``end`` are ``(position, velocity, acceleration, jerk[, snap])``
+    (rad and derivatives; missing trailing entries are 0). ``derivatives=4``
+    gives the septic, 5 the nonic (9th order).
     """
     if not duration > 0.0:
         raise ValueError(f'duration = {duration} s must be > 0')
-    p0, v0, a0, j0 = (list(start) + [0.0] * 4)[:4]
-    p1, v1, a1, j1 = (list(end) + [0.0] * 4)[:4]
+    m = derivatives
+    inv = _M_INV[m]
+    s0 = (list(start) + [0.0] * m)[:m]
+    s1 = (list(end) + [0.0] * m)[:m]
     h = duration
-    c0, c1, c2, c3 = p0, v0, a0 / 2.0, j0 / 6.0
-    r = (p1 - (c0 + c1 * h + c2 * h * h + c3 * h ** 3),
-         h * v1 - (c1 * h + 2 * c2 * h * h + 3 * c3 * h ** 3),
-         h * h * a1 - (2 * c2 * h * h + 6 * c3 * h ** 3),
-         h ** 3 * j1 - 6 * c3 * h ** 3)
-    b = [sum(m * ri for m, ri in zip(row, r)) for row in _M_INV]
-    return Polynomial([c0, c1, c2, c3] + [bi / h ** (i + 4) for i, bi in enumerate(b)], h)
+    fact = [1.0, 1.0, 2.0, 6.0, 24.0]
+    c = [s0[i] / fact[i] for i in range(m)]          # Taylor part from the start conditions
+    r = []
+    for order in range(m):
+        # order-th derivative of the Taylor part at tau = h, scaled by h^order
+        acc = 0.0
+        for i in range(order, m):
+            f = 1.0
+            for k in range(order):
+                f *= i - k
+            acc += f * c[i] * h ** i
+        r.append(h ** order * s1[order] - acc)
+    b = [sum(mij * rj for mij, rj in zip(row, r)) for row in inv]
+    return Polynomial(c + [bi / h ** (i + m) for i, bi in enumerate(b)], h)
+
+
+def septic(start: Sequence[float], end: Sequence[float], duration: float) -> Polynomial:
+    """Septic polynomial from ``start`` to ``end`` (p, v, a, j) in ``duration`` seconds."""
+    return boundary_polynomial(start, end, duration, 4)
+
+
+def nonic(start: Sequence[float], end: Sequence[float], duration: float) -> Polynomial:
+    """9th-order polynomial from ``start`` to ``end`` (p, v, a, j, snap) in ``duration`` seconds.
+
+    Matching the snap too keeps the voltage of the law continuous with the
+    tracking-error manifold, whose u needs the fourth derivative of x_sp.
+    """
+    return boundary_polynomial(start, end, duration, 5)
 
 
 #: Peak |velocity| and |acceleration| of a rest-to-rest septic move, in units of
 #: distance/T and distance/T^2: 35/16 and 7.5132 (at tau/T = 1/2 and ~0.2240).
 SEPTIC_PEAK_VELOCITY = 35.0 / 16.0
 SEPTIC_PEAK_ACCELERATION = 7.513188404399293
+#: The same for the rest-to-rest nonic: 315/128 and 9.3720.
+NONIC_PEAK_VELOCITY = 315.0 / 128.0
+NONIC_PEAK_ACCELERATION = 9.371976
 
 
 class Constant:
