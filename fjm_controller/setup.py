@@ -26,6 +26,9 @@ setup(
             'synergetic = fjm_controller.controller_node:main',
             'setpoint = fjm_controller.setpoint_node:main',
             'fjm-experiment = fjm_controller.experiment:main',
+            'fjm-record = fjm_controller.recorder:main',
+            'fjm-report = fjm_controller.report:main',
+            'fjm-run = fjm_controller.runner:main',
         ],
     },
 )

@@ -19,9 +19,10 @@
       offset: 0.0      # rad, joint angle when the counter reads 0
     motor_encoder:
       # 385-P16 Hall encoder on the 775 motor shaft: 16 P/R in quadrature = 64 counts per motor turn.
-      # Not in the paper: the gear ratio is our documented default (a common 775 planetary ratio);
-      # counts_per_rev is counted at the gear output (q2 = x3): 64 * 50 = 3200.
-      counts_per_rev: 3200
-      gear_ratio: 50.0
+      # Not in the paper: the gear ratio is our documented default, 1:264 (a stock 775 planetary
+      # ratio). It is the one consistent with J = 1 kg*m^2 at the output: a 775 rotor of about
+      # 1.4e-5 kg*m^2 times 264^2. counts_per_rev is counted at the gear output (q2 = x3): 64*264.
+      counts_per_rev: 16896
+      gear_ratio: 264.0
       direction: 1
       offset: 0.0

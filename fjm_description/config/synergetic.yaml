@@ -17,7 +17,12 @@
     shaper:
       enabled: true            # turn any setpoint into a feasible smooth reference (saturation safety)
       min_duration: 0.5        # s, shortest rest-to-rest move
-      max_velocity: 15.0       # rad/s, peak link velocity of a planned move
-      max_acceleration: 100.0  # rad/s^2, peak link acceleration of a planned move
+      max_velocity: 20.0       # rad/s, peak link velocity of a planned move
+      max_acceleration: 120.0  # rad/s^2, peak link acceleration of a planned move
     estimator:
-      kind: kalman             # kalman | levant | difference
+      kind: kalman             # kalman | levant | difference (docs/estimator.md)
+      accel_noise_link: 0.01   # rad/s^2/sqrt(s), unmodelled link acceleration (Kalman process noise)
+      accel_noise_motor: 0.01  # rad/s^2/sqrt(s), unmodelled motor acceleration
+      disturbance_noise: 0.3   # N*m/sqrt(s), random walk of the observer's disturbance state
+      deadzone_link: 0.3       # counts: innovations within this are quantisation, not information
+      deadzone_motor: 0.5      # counts

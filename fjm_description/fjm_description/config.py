@@ -93,7 +93,10 @@ RANGES: dict[str, Range] = {
     'shaper.max_velocity': POS,
     'shaper.max_acceleration': POS,
     'estimator.kind': Range(choices=('kalman', 'levant', 'difference', 'exact')),
-    'pid.kp': NONNEG, 'pid.ki': NONNEG, 'pid.kd': NONNEG,
+    'estimator.accel_noise_link': POS, 'estimator.accel_noise_motor': POS,
+    'estimator.disturbance_noise': POS,
+    'estimator.deadzone_link': Range(0.0, 1.0), 'estimator.deadzone_motor': Range(0.0, 1.0),
+    'pid.kp': NONNEG, 'pid.ki': NONNEG, 'pid.kd': NONNEG, 'pid.kl': Range(-1000.0, 1000.0),
     'pid.integral_limit': POS,
 }
 
@@ -146,7 +149,7 @@ class PlantConfig:
     N: float = 30.0
     u_max: float = 12.0
     link_encoder: EncoderConfig = EncoderConfig(4000)
-    motor_encoder: EncoderConfig = EncoderConfig(3200, gear_ratio=50.0)
+    motor_encoder: EncoderConfig = EncoderConfig(16896, gear_ratio=264.0)
 
     @property
     def mgl(self) -> float:
@@ -160,8 +163,19 @@ class ShaperConfig:
 
     enabled: bool = True
     min_duration: float = 0.5
-    max_velocity: float = 15.0
-    max_acceleration: float = 100.0
+    max_velocity: float = 20.0
+    max_acceleration: float = 120.0
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Tuning of the Kalman observer (fjm_controller.estimator.KalmanObserver)."""
+
+    accel_noise_link: float = 0.01
+    accel_noise_motor: float = 0.01
+    disturbance_noise: float = 0.3
+    deadzone_link: float = 0.3
+    deadzone_motor: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -181,15 +195,17 @@ class SynergeticConfig:
     control_period: float = 0.0025
     shaper: ShaperConfig = ShaperConfig()
     estimator: str = 'kalman'
+    observer: ObserverConfig = ObserverConfig()
 
 
 @dataclass(frozen=True)
 class PidConfig:
     """Baseline PID with gravity compensation (fjm_controller.pid)."""
 
-    kp: float = 60.0
-    ki: float = 40.0
-    kd: float = 6.0
+    kp: float = 106.0
+    ki: float = 88.0
+    kd: float = 8.7
+    kl: float = 77.0
     integral_limit: float = 2.0
     control_period: float = 0.0025
 
@@ -278,11 +294,14 @@ def synergetic_from_parameters(params: Mapping[str, Any], source: str = 'paramet
     d = SynergeticConfig()
     values = {f.name: _take(params, f'synergetic.{f.name}', getattr(d, f.name), source)
               for f in dataclasses.fields(SynergeticConfig)
-              if f.name not in ('shaper', 'estimator', 'control_period')}
+              if f.name not in ('shaper', 'estimator', 'observer', 'control_period')}
     s = d.shaper
     shaper = ShaperConfig(**{f.name: _take(params, f'shaper.{f.name}', getattr(s, f.name), source)
                              for f in dataclasses.fields(ShaperConfig)})
-    return SynergeticConfig(**values, shaper=shaper,
+    o = d.observer
+    observer = ObserverConfig(**{f.name: _take(params, f'estimator.{f.name}', getattr(o, f.name), source)
+                                 for f in dataclasses.fields(ObserverConfig)})
+    return SynergeticConfig(**values, shaper=shaper, observer=observer,
                             control_period=_take(params, 'control_period', d.control_period, source),
                             estimator=_take(params, 'estimator.kind', d.estimator, source))
 
@@ -332,6 +351,9 @@ def default_parameters() -> dict[str, Any]:
                 out[f'shaper.{g.name}'] = getattr(syn.shaper, g.name)
         elif f.name == 'estimator':
             out['estimator.kind'] = syn.estimator
+        elif f.name == 'observer':
+            for g in dataclasses.fields(ObserverConfig):
+                out[f'estimator.{g.name}'] = getattr(syn.observer, g.name)
         elif f.name == 'control_period':
             out['control_period'] = syn.control_period
         else:
@@ -345,7 +367,7 @@ def default_parameters() -> dict[str, Any]:
 
 __all__ = [
     'ConfigError', 'Range', 'RANGES', 'check', 'check_message', 'EncoderConfig', 'PlantConfig',
-    'ShaperConfig', 'SynergeticConfig', 'PidConfig', 'config_dir', 'config_path', 'read_parameters',
+    'ShaperConfig', 'ObserverConfig', 'SynergeticConfig', 'PidConfig', 'config_dir', 'config_path', 'read_parameters',
     'plant_from_parameters', 'synergetic_from_parameters', 'pid_from_parameters',
     'load_plant_config', 'load_synergetic_config', 'load_pid_config', 'default_parameters',
 ]

@@ -1,0 +1,181 @@
+"""One control tick: estimator + reference shaper + law (no rclpy).
+
+:class:`ControlLoop` is what the controller node and every offline run call,
+so the node and the offline reproduction run the very same code.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional, Sequence
+
+from fjm_description.config import PidConfig, PlantConfig, SynergeticConfig
+
+from .estimator import ExactState, make_estimator
+from .pid import PidController
+from .shaper import ReferenceShaper
+from .synergetic import SynergeticLaw
+from .trajectories import ReferenceSample
+
+CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid')
+
+
+class LoopOutput(NamedTuple):
+    """Result of :meth:`ControlLoop.step` (V, rad, rad/s, N*m)."""
+
+    u: float                  # command, clamped to +-u_max; 0 V on fault
+    u_unsat: float            # law output before saturation
+    saturated: bool
+    psi1: float
+    psi2: float
+    psi3: float
+    phi1: float
+    phi2: float
+    d_hat: float              # N*m
+    error: float              # x1_hat - x_ref, rad
+    x_hat: tuple              # estimated (x1, x2, x3, x4)
+    reference: ReferenceSample  # the shaped reference the law used
+    fault: str                # '' when OK
+
+
+_ZERO_REF = ReferenceSample(0.0)
+
+
+class ControlLoop:
+    """Estimator, reference shaper and control law, run once per control period.
+
+    Parameters
+    ----------
+    plant : model used by the estimator and the law
+    gains : synergetic gains and options (also the shaper and estimator settings)
+    controller : 'synergetic' (eq. (21) with adaptation), 'synergetic-nonadaptive'
+        (eq. (12)) or 'pid' (baseline)
+    pid : PID gains for ``controller='pid'``
+    estimator : overrides ``gains.estimator`` ('kalman' | 'levant' | 'difference' | 'exact')
+    """
+
+    def __init__(self, plant: PlantConfig, gains: SynergeticConfig, controller: str = 'synergetic',
+                 pid: Optional[PidConfig] = None, estimator: Optional[str] = None):
+        self.plant = plant
+        self.gains = gains
+        self.pid_config = pid or PidConfig(control_period=gains.control_period)
+        self.estimator_kind = estimator or gains.estimator
+        self.estimator = make_estimator(self.estimator_kind, plant, gains.control_period, gains.observer)
+        self.shaper = ReferenceShaper(gains.shaper)
+        self.law = SynergeticLaw(plant, gains)
+        self.pid = PidController(plant, self.pid_config)
+        self.set_controller(controller)
+        self.reset(0.0, 0.0)
+
+    # -- configuration, applied between ticks ---------------------------------------------
+    def set_controller(self, name: str) -> None:
+        """Select 'synergetic', 'synergetic-nonadaptive' or 'pid'."""
+        if name not in CONTROLLERS:
+            raise ValueError(f'controller = {name!r} is not one of {", ".join(CONTROLLERS)}')
+        self.controller = name
+        self._apply_law_gains()
+
+    def set_gains(self, gains: SynergeticConfig, plant: Optional[PlantConfig] = None) -> None:
+        """New gains/options (and model); d_hat and the estimator state are kept."""
+        if plant is not None:
+            self.plant = plant
+        rebuild_estimator = (plant is not None or gains.estimator != self.gains.estimator
+                             or gains.observer != self.gains.observer
+                             or gains.control_period != self.gains.control_period)
+        self.gains = gains
+        self.shaper.cfg = gains.shaper
+        self._apply_law_gains()
+        if rebuild_estimator:
+            self.estimator_kind = gains.estimator
+            x = self._x_hat
+            self.estimator = make_estimator(self.estimator_kind, self.plant, gains.control_period,
+                                            gains.observer)
+            self.estimator.reset(x[0], x[2])
+        if plant is not None:
+            self.pid = PidController(self.plant, self.pid_config)
+
+    def set_pid(self, pid: PidConfig) -> None:
+        """New PID gains; the integrator is kept."""
+        self.pid_config = pid
+        self.pid.set_gains(pid)
+
+    def _apply_law_gains(self) -> None:
+        g = self.gains
+        if self.controller == 'synergetic-nonadaptive':
+            from dataclasses import replace
+            g = replace(g, adaptation='off')
+        self.law.set_gains(g, self.plant)
+        if self.controller == 'synergetic-nonadaptive':
+            self.law.d_hat = 0.0
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self, link_angle: float, motor_angle: float) -> None:
+        """Restart at rest at the measured angles (rad): estimator, shaper, d_hat, PID integrator."""
+        self.estimator.reset(link_angle, motor_angle)
+        self.shaper.reset(link_angle)
+        self.law.reset()
+        self.pid.reset()
+        self._u_prev = 0.0
+        self._t = 0.0
+        self._x_hat = (link_angle, 0.0, motor_angle, 0.0)
+
+    def reset_adaptation(self) -> None:
+        """Forget the disturbance estimate (d_hat = 0)."""
+        self.law.reset()
+
+    @property
+    def d_hat(self) -> float:
+        """Current disturbance estimate, N*m."""
+        return self.law.d_hat
+
+    # -- the tick -------------------------------------------------------------------------
+    def step(self, link_angle: float, motor_angle: float, reference: Sequence[float], dt: float,
+             exact_state: Optional[Sequence[float]] = None) -> LoopOutput:
+        """Run one control period: estimate, shape the reference, evaluate the law.
+
+        Never raises. A non-finite angle, reference or dt gives 0 V and ``fault``
+        set; the estimator then assumes 0 V was applied.
+
+        Parameters
+        ----------
+        link_angle, motor_angle : measured angles, rad (encoder readings)
+        reference : raw setpoint sample (x_sp and up to four derivatives)
+        dt : s since the previous step (the measured period)
+        exact_state : true state, used only with the 'exact' estimator
+        """
+        try:
+            return self._step(link_angle, motor_angle, reference, dt, exact_state)
+        except Exception as exc:  # a bug or a bad type must never reach the motor
+            return self._fault(f'error: {type(exc).__name__}')
+
+    def _step(self, y1, y3, reference, dt, exact_state) -> LoopOutput:
+        if not (math.isfinite(y1) and math.isfinite(y3)):
+            return self._fault('nan_measurement')
+        if not (math.isfinite(dt) and 0.0 < dt < 1.0):
+            return self._fault('bad_dt')
+        ref = reference if isinstance(reference, ReferenceSample) else ReferenceSample(*reference)
+        if not ref.is_finite():
+            return self._fault('nan_reference')
+        if isinstance(self.estimator, ExactState) and exact_state is not None:
+            if not all(math.isfinite(v) for v in exact_state):
+                return self._fault('nan_measurement')
+            x = self.estimator.update_exact(exact_state)
+        else:
+            x = self.estimator.update(y1, y3, self._u_prev, dt)
+        self._x_hat = x
+        self._t += dt
+        shaped = self.shaper.update(ref, self._t)
+        if self.controller == 'pid':
+            out = self.pid.update(x, shaped, dt)
+        else:
+            out = self.law.update(x, shaped, dt)
+        if out.fault:
+            return self._fault(out.fault, x, shaped)
+        self._u_prev = out.u
+        return LoopOutput(out.u, out.u_unsat, out.saturated, out.psi1, out.psi2, out.psi3,
+                          out.phi1, out.phi2, out.d_hat, x[0] - shaped[0], x, shaped, '')
+
+    def _fault(self, why: str, x: Optional[tuple] = None, ref: ReferenceSample = _ZERO_REF) -> LoopOutput:
+        self._u_prev = 0.0
+        x = x if x is not None else self._x_hat
+        return LoopOutput(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, self.law.d_hat, 0.0, x, ref, why)

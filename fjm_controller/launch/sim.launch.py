@@ -1,0 +1,59 @@
+"""Sim + controller + setpoint (+ optional recorder) on a ROS 2 Jazzy install.
+
+    ros2 launch fjm_controller sim.launch.py
+    ros2 launch fjm_controller sim.launch.py profile:=paper-cosine controller:=pid disturbance:=0.0
+    ros2 launch fjm_controller sim.launch.py record:=true bag:=out/my_bag
+
+Parameters come from the YAML files of fjm_description (share/fjm_description/config), loaded
+as ``--params-file`` into every node, as ``fjm-run`` does. DDS discovery follows the
+environment: export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST to keep it on this machine.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
+
+
+def generate_launch_description():
+    config = PathJoinSubstitution([FindPackageShare('fjm_description'), 'config'])
+    plant = PathJoinSubstitution([config, 'plant.yaml'])
+    synergetic = PathJoinSubstitution([config, 'synergetic.yaml'])
+    pid = PathJoinSubstitution([config, 'pid.yaml'])
+
+    args = [
+        DeclareLaunchArgument('controller', default_value='synergetic',
+                              description='synergetic | synergetic-nonadaptive | pid'),
+        DeclareLaunchArgument('profile', default_value='paper-step',
+                              description='setpoint profile: paper-step | paper-cosine | smooth-steps | '
+                                          'constant | yaml'),
+        DeclareLaunchArgument('profile_file', default_value='',
+                              description='YAML profile for profile:=yaml'),
+        DeclareLaunchArgument('disturbance', default_value='50.0',
+                              description='constant disturbance torque of the sim, N*m'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='also record every contract topic with fjm-record (MCAP)'),
+        DeclareLaunchArgument('bag', default_value='fjm_bag',
+                              description='bag directory for record:=true (must not exist)'),
+    ]
+
+    sim = Node(
+        package='fjm_sim', executable='sim', output='screen',
+        parameters=[plant, synergetic,
+                    {'disturbance': ParameterValue(LaunchConfiguration('disturbance'), value_type=float)}])
+    controller = Node(
+        package='fjm_controller', executable='synergetic', output='screen',
+        parameters=[plant, synergetic, pid, {'controller': LaunchConfiguration('controller')}])
+    setpoint = Node(
+        package='fjm_controller', executable='setpoint', output='screen',
+        parameters=[synergetic, {'profile': LaunchConfiguration('profile'),
+                                 'profile_file': LaunchConfiguration('profile_file')}])
+    recorder = Node(
+        package='fjm_controller', executable='fjm-record', output='screen',
+        arguments=['-o', LaunchConfiguration('bag')],
+        condition=IfCondition(LaunchConfiguration('record')))
+
+    return LaunchDescription(args + [recorder, sim, controller, setpoint])
