@@ -187,6 +187,7 @@ class Link:
         if self.last_state is not None:
             self._prev_boot_last = self.last_state
         self.hello = None
+        self._last_hello_request = -math.inf   # ask at once
         self._new_boot()
 
     def _new_boot(self) -> None:
@@ -391,7 +392,7 @@ class Link:
             'applied_voltage': s.voltage if s else 0.0,
         }
         for name, count in sorted(st.mcu_errors.items()):
-            values[f'mcu_{name}'] = count
+            values[f'mcu_err_{name}'] = count
         return level, message, values
 
     def _level(self, now: float) -> tuple:

@@ -245,7 +245,7 @@ def decode(chunk: bytes) -> Message:
     if len(raw) < 3:
         raise ProtocolError('length', f'{len(raw)} bytes after COBS')
     payload, crc = raw[:-2], int.from_bytes(raw[-2:], 'little')
-    if False and crc16(payload) != crc:
+    if crc16(payload) != crc:
         raise ProtocolError('crc')
     return unpack(payload)
 

@@ -301,6 +301,18 @@ def signals_from_bag(path: str | Path, time_base: str = 'receive',
     if 'x_ref' in cs_cols:
         data['x_ref'] = _hold(cs_t, cs_cols['x_ref'], base)
 
+    # when the streamed setpoint changed, s from t0: a step starts when its message arrived,
+    # not at the next state sample
+    changes = []
+    ref = series[REFERENCE]
+    prev = None
+    for t_ns, msg in zip(ref.t, ref.msgs):
+        value = msg.points[0].positions[0] if len(msg.points) == 1 and len(msg.points[0].positions) else None
+        if value is not None and value != prev:
+            changes.append((t_ns - t0) * 1e-9)
+        prev = value
+    info['reference_changes_s'] = changes
+
     t = (base - t0) * 1e-9
     keep = t >= 0.0
     if duration is not None:
@@ -334,6 +346,27 @@ def _is_tracking(x_sp: np.ndarray) -> bool:
         return False
     changes = int(np.count_nonzero(np.abs(np.diff(x_sp)) > 1e-9))
     return changes > 0.5 * (x_sp.size - 1)
+
+
+def _detected_steps(data: dict, changes: Sequence[float], duration: float | None) -> list:
+    """Raw setpoint steps of the recorded run, each starting when its reference message arrived.
+
+    :func:`fjm_controller.metrics.step_segments` finds the jumps on the state samples; the jump's
+    own message time (at most one sample earlier) is its start, so Ts is not short by up to a period.
+    """
+    from fjm_controller import metrics
+    t = data['t']
+    end = float(t[-1]) if duration is None else min(float(duration), float(t[-1]))
+    segs = metrics.step_segments(t, data['x_sp'], duration=end, initial=float(data['x1'][0]))
+    out = []
+    for t_start, t_end, a, b in segs:
+        earlier = [c for c in changes if t_start - 0.05 <= c <= t_start + 1e-9]
+        if earlier:
+            t_start = max(0.0, earlier[-1])
+        out.append((t_start, t_end, a, b))
+    for i in range(len(out) - 1):  # each segment ends where the next begins
+        out[i] = (out[i][0], out[i + 1][0], out[i][2], out[i][3])
+    return out
 
 
 def _as_bool(text: Any) -> bool | None:
@@ -370,6 +403,8 @@ def make_report(bag: str | Path, out_dir: str | Path, scenario: str | None = Non
         segments = json.loads(custom['fjm.segments'])
     if tracking is None:
         tracking = _is_tracking(data['x_sp'])
+    if segments is None and not tracking:
+        segments = _detected_steps(data, info['reference_changes_s'], duration)
     if segments is not None:
         # a segment that starts after the data ends has no samples to judge
         segments = [tuple(float(v) for v in seg) for seg in segments if float(seg[0]) < data['t'][-1]]

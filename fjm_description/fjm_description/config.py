@@ -54,8 +54,8 @@ class Range:
     def describe(self) -> str:
         if self.choices:
             return 'one of ' + ', '.join(repr(c) for c in self.choices)
-        lo = '(' if self.low_open else '['
-        hi = ')' if self.high_open else ']'
+        lo = '(' if self.low_open or math.isinf(self.low) else '['
+        hi = ')' if self.high_open or math.isinf(self.high) else ']'
         return f'{lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}'
 
 

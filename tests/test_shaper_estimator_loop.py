@@ -1,0 +1,198 @@
+"""Reference shaper, state estimators, the control loop's bad-input handling, and the config loader."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from fjm_description.config import (RANGES, ConfigError, PlantConfig, ShaperConfig, SynergeticConfig,
+                                    check, default_parameters, load_plant_config, load_pid_config,
+                                    load_synergetic_config)
+from fjm_sim.encoder import Encoder
+from fjm_sim.plant import Plant
+from fjm_controller.estimator import FiniteDifference, KalmanObserver, LevantDifferentiator
+from fjm_controller.loop import ControlLoop
+from fjm_controller.shaper import ReferenceShaper
+from fjm_controller.trajectories import (NONIC_PEAK_ACCELERATION, NONIC_PEAK_VELOCITY, Cosine, ReferenceSample,
+                                         StepSequence)
+
+DT = 0.0025
+
+
+def shaped(raw, t_end, cfg=ShaperConfig(), start=0.0):
+    sh = ReferenceShaper(cfg)
+    sh.reset(start)
+    ts = np.arange(1, int(t_end / DT) + 1) * DT
+    return ts, np.array([sh.update(raw.sample(t), t) for t in ts])
+
+
+# --- shaper ----------------------------------------------------------------------------------
+
+@settings(max_examples=30, deadline=None)
+@given(goal=st.floats(-6.0, 6.0), start=st.floats(-1.0, 1.0))
+def test_a_raw_step_becomes_a_smooth_move_within_the_limits(goal, start):
+    assume(abs(goal - start) > 1e-3)
+    cfg = ShaperConfig()
+    ts, out = shaped(StepSequence([(0.0, goal)]), 3.0, cfg, start)
+    # continuous: no sample-to-sample jump beyond what the peak velocity allows
+    assert np.abs(np.diff(out[:, 0])).max() <= cfg.max_velocity * DT * 1.01
+    assert np.abs(out[:, 1]).max() <= cfg.max_velocity * 1.001
+    assert np.abs(out[:, 2]).max() <= cfg.max_acceleration * 1.001
+    # arrives, at rest, in the planned time
+    duration = max(cfg.min_duration, NONIC_PEAK_VELOCITY * abs(goal - start) / cfg.max_velocity,
+                   math.sqrt(NONIC_PEAK_ACCELERATION * abs(goal - start) / cfg.max_acceleration))
+    after = ts >= duration + DT
+    np.testing.assert_allclose(out[after, 0], goal, atol=1e-9)
+    np.testing.assert_allclose(out[after, 1:], 0.0, atol=1e-9)
+    assert abs(out[ts < 0.9 * duration, 0][-1] - goal) > 1e-4  # and not before
+
+
+def test_shaped_reference_derivatives_are_consistent():
+    """Velocity, acceleration, jerk of the output are the time derivatives of its position."""
+    ts, out = shaped(StepSequence([(0.0, 1.0), (0.3, -0.5)]), 1.5)
+    for k in range(3):
+        numeric = np.gradient(out[:, k], DT)
+        np.testing.assert_allclose(numeric[2:-2], out[2:-2, k + 1], atol=2e-2 * np.abs(out[:, k + 1]).max())
+
+
+def test_shaper_merges_onto_a_moving_reference_and_then_passes_it_through():
+    raw = Cosine(1.0, 1.0)
+    ts, out = shaped(raw, 3.0)
+    np.testing.assert_allclose(out[0, 0], 0.0, atol=1e-3)  # starts where the link is
+    late = ts > 0.6
+    expected = np.array([raw.sample(t) for t in ts[late]])
+    np.testing.assert_allclose(out[late], expected, atol=1e-12)
+
+
+def test_a_change_of_setpoint_mid_move_stays_continuous():
+    ts, out = shaped(StepSequence([(0.0, 2.0), (0.2, -1.0)]), 2.0)
+    assert np.abs(np.diff(out[:, 1])).max() < 1.0  # velocity has no jump
+    np.testing.assert_allclose(out[-1, 0], -1.0, atol=1e-9)
+
+
+def test_disabled_shaper_passes_raw():
+    sh = ReferenceShaper(ShaperConfig(enabled=False))
+    sh.reset(0.0)
+    assert sh.update(ReferenceSample(1.0), 0.0025) == ReferenceSample(1.0)
+
+
+# --- estimators ------------------------------------------------------------------------------
+
+def _encoder_run(estimator, t_end=2.0, u_fn=lambda t: 2.0 * math.sin(4 * t), d=50.0):
+    p = PlantConfig()
+    plant = Plant(p, disturbance=lambda t: d)
+    e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
+    estimator.reset(0.0, 0.0)
+    rows = []
+    u = 0.0
+    for k in range(int(t_end / DT)):
+        x = plant.x
+        xh = estimator.update(e1.measure(x[0]), e3.measure(x[2]), u, DT)
+        rows.append((*x, *xh))
+        u = u_fn(k * DT)
+        plant.step(u, DT)
+    return np.array(rows)
+
+
+def test_kalman_observer_estimates_velocities_from_quantised_angles():
+    """Under d = 50 N*m and a moving motor, x2 and x4 within a few % of their range, no bias."""
+    est = KalmanObserver(PlantConfig())
+    rows = _encoder_run(est)
+    late = slice(len(rows) // 2, None)
+    for i in (1, 3):
+        err = rows[late, 4 + i] - rows[late, i]
+        scale = np.abs(rows[late, i]).max()
+        assert np.sqrt(np.mean(err ** 2)) < 0.03 * scale
+    np.testing.assert_allclose(est.disturbance, 50.0, rtol=0.05)
+
+
+def test_kalman_beats_differencing_on_velocity_noise():
+    rms = {}
+    for name, est in [('kalman', KalmanObserver(PlantConfig())),
+                      ('levant', LevantDifferentiator()), ('difference', FiniteDifference())]:
+        rows = _encoder_run(est)
+        late = slice(len(rows) // 2, None)
+        rms[name] = np.sqrt(np.mean((rows[late, 5] - rows[late, 1]) ** 2))
+    assert rms['kalman'] < rms['levant'] < rms['difference']
+
+
+# --- the loop: bad input never reaches the motor ---------------------------------------------
+
+nonfinite = st.sampled_from([float('nan'), float('inf'), -float('inf')])
+
+
+@settings(max_examples=100, deadline=None)
+@given(bad_field=st.integers(0, 3), value=nonfinite, controller=st.sampled_from(['synergetic', 'pid']))
+def test_loop_gives_zero_volts_on_nonfinite_input_and_recovers(bad_field, value, controller):
+    loop = ControlLoop(PlantConfig(), SynergeticConfig(), controller=controller)
+    loop.reset(0.0, 0.0)
+    args = [0.0, 0.0, ReferenceSample(1.0), DT]
+    for _ in range(10):
+        out = loop.step(*args)
+    assert out.u != 0.0 and out.fault == ''
+    if bad_field == 2:
+        args[2] = ReferenceSample(value)
+    else:
+        args[bad_field if bad_field < 2 else 3] = value
+    out = loop.step(*args)
+    assert out.u == 0.0 and out.fault
+    assert all(math.isfinite(v) for v in out[:10])
+    good = loop.step(0.0, 0.0, ReferenceSample(1.0), DT)
+    assert good.fault == '' and math.isfinite(good.u)
+
+
+def test_loop_survives_garbage():
+    loop = ControlLoop(PlantConfig(), SynergeticConfig())
+    out = loop.step('a', None, (1, 2), DT)
+    assert out.u == 0.0 and out.fault
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+def test_shipped_configs_load_with_the_paper_values():
+    p, g = load_plant_config(), load_synergetic_config()
+    assert (p.m, p.k, p.J, p.I, p.g, p.l, p.N, p.u_max) == (0.25, 20.0, 1.0, 0.2, 9.81, 0.35, 30.0, 12.0)
+    assert (g.K, g.T2, g.T3, g.c1, g.beta, g.k1, g.gamma) == (-90.0, 0.12, 0.12, 100.0, 0.9, 100.0, 0.01)
+    assert g.control_period == 0.0025 and p.link_encoder.counts_per_rev == 4000
+    assert load_pid_config().kp > 0
+
+
+@pytest.mark.parametrize('key, value, allowed', [
+    ('synergetic.beta', 1.2, '(0.5, 1)'), ('synergetic.beta', 0.5, '(0.5, 1)'),
+    ('synergetic.K', 0.0, '(-inf, 0)'), ('synergetic.T2', -0.1, '(0, inf)'),
+    ('plant.m', 0.0, '(0, inf)'), ('plant.k', 'stiff', '(0, inf)'),
+    ('synergetic.manifold', 'curved', "'printed', 'tracking'"),
+])
+def test_bad_configuration_is_refused_naming_key_value_and_range(tmp_path, key, value, allowed):
+    section, name = key.split('.')
+    f = tmp_path / 'bad.yaml'
+    f.write_text(f'/**:\n  ros__parameters:\n    {section}:\n      {name}: {value!r}\n'.replace("'", '"')
+                 if isinstance(value, str) else f'/**:\n  ros__parameters:\n    {section}:\n      {name}: {value}\n')
+    loader = load_plant_config if section == 'plant' else load_synergetic_config
+    with pytest.raises(ConfigError) as err:
+        loader(f)
+    msg = str(err.value)
+    assert key in msg and str(value) in msg and allowed in msg and str(f) in msg
+
+
+def test_every_parameter_has_a_range_and_its_default_is_allowed():
+    for name, value in default_parameters().items():
+        assert name in RANGES, name
+        check(name, value)
+
+
+def test_not_a_parameter_file(tmp_path):
+    f = tmp_path / 'x.yaml'
+    f.write_text('- 1\n- 2\n')
+    with pytest.raises(ConfigError, match='not a ROS 2 parameter file'):
+        load_plant_config(f)
+    with pytest.raises(ConfigError, match='cannot read'):
+        load_plant_config(tmp_path / 'missing.yaml')
+
+
+def test_config_dataclasses_are_immutable():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PlantConfig().k = 3.0
