@@ -10,7 +10,14 @@ setup(
     packages=find_packages(exclude=['test']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name, ['package.xml', 'PROTOCOL.md', 'README.md']),
+        # the MCU sources, so an installed fjm-emulator can build its host binary
+        ('share/' + package_name + '/firmware', ['firmware/Makefile']),
+        ('share/' + package_name + '/firmware/include', glob('firmware/include/*.h')),
+        ('share/' + package_name + '/firmware/src', glob('firmware/src/*.c')),
+        ('share/' + package_name + '/firmware/host', glob('firmware/host/*.c')),
+        ('share/' + package_name + '/firmware/tests', glob('firmware/tests/*.c')),
+        ('share/' + package_name + '/firmware/vectors', glob('firmware/vectors/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -22,6 +29,7 @@ setup(
     entry_points={
         'console_scripts': [
             'serial_bridge = fjm_bridge.bridge_node:main',
+            'fjm-emulator = fjm_bridge.emulator:main',
         ],
     },
 )

@@ -33,8 +33,12 @@ def _time(ns: int):
     return M['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9)
 
 
-def _labelled(values: dict):
-    dims = [M['std_msgs/msg/MultiArrayDimension'](label=k, size=1, stride=1) for k in values]
+def _labelled(values: dict, one_dim: bool = True):
+    """The stack's layout (ros_common.labelled_array: one dimension labelled 't,x1,...'), or one per field."""
+    Dim = M['std_msgs/msg/MultiArrayDimension']
+    n = len(values)
+    dims = [Dim(label=','.join(values), size=n, stride=n)] if one_dim \
+        else [Dim(label=k, size=1, stride=1) for k in values]
     layout = M['std_msgs/msg/MultiArrayLayout'](dim=dims, data_offset=0)
     return M['std_msgs/msg/Float64MultiArray'](layout=layout, data=np.array(list(values.values()), dtype=float))
 
@@ -77,7 +81,8 @@ def write_bag(path: Path, storage: StoragePlugin, true_state: bool = True, refer
             put('/fjm/motor_voltage', t + 2e-4, M['std_msgs/msg/Float64'](data=5.0))
             put('/fjm/disturbance_estimate', t + 2e-4,
                 M['std_msgs/msg/Float64'](data=50.0 * (1 - math.exp(-t / 0.3))))
-            put('/fjm/controller_state', t + 2e-4, _labelled({'x_ref': x1, 'x_hat2': x2 + 0.01, 'x_hat4': 7.0}))
+            put('/fjm/controller_state', t + 2e-4, _labelled({'x_ref': x1, 'x_hat2': x2 + 0.01, 'x_hat4': 7.0},
+                                                             one_dim=False))
             if t >= STEP_AT and reference is None:
                 put('/fjm/reference', t, _traj([(0.0, 1.0)]))
         for t, msg in reference or ():

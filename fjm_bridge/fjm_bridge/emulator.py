@@ -38,11 +38,19 @@ MAX_STEP = 0.00025
 
 
 def firmware_dir() -> Path:
-    """The firmware source folder (FJM_FIRMWARE_DIR, else next to this package)."""
+    """The firmware source folder: FJM_FIRMWARE_DIR, else the source tree next to this package,
+    else the installed share/fjm_bridge/firmware."""
     env = os.environ.get('FJM_FIRMWARE_DIR')
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / 'firmware'
+    here = Path(__file__).resolve().parent.parent / 'firmware'
+    if (here / 'Makefile').exists():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('fjm_bridge')) / 'firmware'
+    except Exception:  # not installed with colcon
+        return here
 
 
 def binary_path(name: str = 'fjm_emulator') -> Path:

@@ -1,0 +1,145 @@
+"""Test helpers: run ``fjm-emulator`` as a reaped process group and talk to it (no rclpy).
+
+Used by tests/test_bridge_*.py and scripts/bench_bridge.py::
+
+    with EmulatorProcess(tmp_path, ['--disturbance', '50']) as emu:
+        port = emu.link          # stable symlink to the pty
+        emu.send('reset')
+        emu.wait_for('EVENT reset')
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from fjm_bridge.emulator import ensure_binary
+
+EMULATOR = Path(sys.executable).parent / 'fjm-emulator'
+
+
+class EmulatorProcess:
+    """``fjm-emulator`` in its own process group; stdout lines collected, stdin for commands.
+
+    The process group is killed (SIGTERM, then SIGKILL) by :meth:`stop`, which
+    the context manager calls even when the test fails.
+    """
+
+    def __init__(self, workdir: Path, args=(), name: str = 'emu'):
+        self.workdir = Path(workdir)
+        self.link = str(self.workdir / f'{name}-tty')
+        self.tx_log = self.workdir / f'{name}-tx.log'
+        self.args = list(args)
+        self.lines: list = []
+        self._q: queue.Queue = queue.Queue()
+        self.proc = None
+
+    def start(self, timeout: float = 20.0) -> 'EmulatorProcess':
+        ensure_binary()
+        cmd = [str(EMULATOR) if EMULATOR.exists() else sys.executable]
+        if not EMULATOR.exists():
+            cmd += ['-m', 'fjm_bridge.emulator']
+        cmd += ['--link', self.link, '--tx-log', str(self.tx_log)] + self.args
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, bufsize=1, start_new_session=True)
+        threading.Thread(target=self._reader, daemon=True).start()
+        self.wait_for('EVENT boot', timeout)
+        return self
+
+    def _reader(self) -> None:
+        for line in self.proc.stdout:
+            line = line.rstrip('\n')
+            self.lines.append(line)
+            self._q.put(line)
+
+    def wait_for(self, prefix: str, timeout: float = 5.0) -> str:
+        """The next stdout line starting with ``prefix`` (earlier other lines are skipped)."""
+        end = time.monotonic() + timeout
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f'emulator: no "{prefix}" within {timeout} s; output:\n'
+                                   + '\n'.join(self.lines[-30:]))
+            try:
+                line = self._q.get(timeout=left)
+            except queue.Empty:
+                continue
+            if line.startswith(prefix):
+                return line
+
+    def send(self, command: str) -> None:
+        self.proc.stdin.write(command + '\n')
+        self.proc.stdin.flush()
+
+    def stats(self, timeout: float = 5.0) -> dict:
+        self.send('stats')
+        line = self.wait_for('STATS', timeout)
+        return parse_kv(line)
+
+    def tx_states(self) -> list:
+        """The STATE frames the MCU sent: dicts of boot, seq, t_us, link, motor, u_mv, flags, write_ns,
+        corrupted, lost (values before fault injection)."""
+        keys = ('boot', 'seq', 't_us', 'link', 'motor', 'u_mv', 'flags', 'write_ns', 'corrupted', 'lost')
+        out = []
+        try:
+            text = self.tx_log.read_text()
+        except OSError:
+            return out
+        for line in text.splitlines():
+            parts = line.split()
+            if len(parts) == len(keys):
+                out.append(dict(zip(keys, map(int, parts))))
+        return out
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        else:
+            try:  # the wrapper is gone; make sure its C child is too
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        if self.proc.stdin:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+
+    def __enter__(self) -> 'EmulatorProcess':
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def parse_kv(line: str) -> dict:
+    """``'EVENT x a=1 b=2.5 c=/dev/pts/3'`` -> ``{'a': 1, 'b': 2.5, 'c': '/dev/pts/3'}``."""
+    out = {}
+    for tok in line.split():
+        if '=' in tok:
+            k, v = tok.split('=', 1)
+            for conv in (int, float):
+                try:
+                    out[k] = conv(v)
+                    break
+                except ValueError:
+                    continue
+            else:
+                out[k] = v
+    return out

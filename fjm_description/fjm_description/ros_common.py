@@ -1,0 +1,473 @@
+"""Shared rclpy helpers of the fjm nodes (sim, controller, setpoint, bridge).
+
+Nothing here computes anything about the manipulator; it only wires ROS 2
+to the plain modules. The API is kept stable for every node:
+
+* :data:`JOINT_NAMES`, :func:`joint_state_msg` -- the ``/joint_states`` contract.
+* :func:`declare_parameters` -- every parameter declared with a descriptor
+  (description, range, constraints text) from :data:`fjm_description.config.RANGES`
+  and defaults from :func:`fjm_description.config.default_parameters`.
+* :func:`attach_parameter_validation` -- the ``add_on_set_parameters_callback``
+  validator: a bad value is refused with :func:`fjm_description.config.check_message`
+  (the reason names the parameter, the value and the allowed range) and the old
+  value stays.
+* :class:`Diagnostics` -- one ``diagnostic_msgs/DiagnosticStatus`` on
+  ``/diagnostics`` at 1 Hz: level, message and key/value counters.
+* :data:`PUBLISHER_QOS`, :data:`LATEST_QOS`, :data:`RELIABLE_INPUT_QOS` -- QoS profiles.
+* :func:`labelled_array`, :func:`array_fields` -- the labelled ``Float64MultiArray``
+  layout of ``/fjm/controller_state`` and ``/fjm/sim/true_state``.
+* :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
+  an executor and SIGINT/SIGTERM handling so a stopped node exits 0.
+
+Units are SI (REP-103): rad, rad/s, V, N*m, s.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
+
+from fjm_description.config import RANGES, ConfigError, Range, check_message, default_parameters
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+# --- the /joint_states contract -------------------------------------------------------------
+
+#: Joint names of ``/joint_states``, in the order of the position/velocity arrays.
+JOINT_NAMES = ('link_joint', 'motor_joint')
+LINK_JOINT, MOTOR_JOINT = JOINT_NAMES
+
+
+def joint_state_msg(stamp, link_angle: float, motor_angle: float, link_velocity: float,
+                    motor_velocity: float, msg: Optional[JointState] = None) -> JointState:
+    """A ``sensor_msgs/JointState`` of the two joints, in the order of :data:`JOINT_NAMES`.
+
+    Parameters
+    ----------
+    stamp : builtin_interfaces/Time (e.g. ``node.get_clock().now().to_msg()``)
+    link_angle, motor_angle : rad, as the encoders measure them (quantised)
+    link_velocity, motor_velocity : rad/s, a simple estimate for tools
+        (:class:`fjm_sim.encoder.DifferenceVelocity`); the controller does not use it
+    msg : a message to fill in place (preallocated by a fast publisher), else a new one
+
+    Returns
+    -------
+    the filled message; ``effort`` is left empty (not measured)
+    """
+    if msg is None or len(msg.position) != 2 or len(msg.velocity) != 2:
+        msg = JointState()
+        msg.name = list(JOINT_NAMES)
+        msg.position = [0.0, 0.0]
+        msg.velocity = [0.0, 0.0]
+    msg.header.stamp = stamp
+    # in place: the arrays are array('d'), so a 400 Hz publisher allocates no new ones
+    pos, vel = msg.position, msg.velocity
+    pos[0] = link_angle
+    pos[1] = motor_angle
+    vel[0] = link_velocity
+    vel[1] = motor_velocity
+    return msg
+
+
+# --- QoS ------------------------------------------------------------------------------------
+
+#: Every publisher of the stack: what ``ros2 topic echo`` and ``ros2 bag record`` expect by default.
+PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+#: Subscriptions that must act on the newest sample only (``/joint_states`` in the controller,
+#: ``/fjm/motor_voltage`` in the sim): depth 1, so old samples never pile up; best effort
+#: matches reliable and best-effort publishers alike.
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+#: Subscriptions where no message may be lost (``/fjm/reference``: a trajectory is sent once).
+RELIABLE_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE)
+
+
+# --- labelled Float64MultiArray -------------------------------------------------------------
+
+def labelled_array(fields: Sequence[str]) -> Float64MultiArray:
+    """A preallocated ``Float64MultiArray`` whose layout names its fields.
+
+    The layout has one dimension of ``size = stride = len(fields)`` whose label
+    is the comma-separated field list (``'t,x1,x2,...'``); :func:`array_fields`
+    reads it back. ``data`` holds zeros; fill it in place (``msg.data[i] = v``)
+    so the publisher allocates nothing per message.
+    """
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=','.join(fields), size=len(fields), stride=len(fields))]
+    msg.layout.data_offset = 0
+    msg.data = [0.0] * len(fields)
+    return msg
+
+
+def array_fields(msg: Float64MultiArray) -> list[str]:
+    """Field names of a message made by :func:`labelled_array` (one label per data element)."""
+    dims = list(msg.layout.dim)
+    if len(dims) == 1 and ',' in dims[0].label:
+        return [s.strip() for s in dims[0].label.split(',')]
+    return [d.label for d in dims]
+
+
+# --- parameters -----------------------------------------------------------------------------
+
+#: What each configuration parameter means, with its unit (the ``description`` of its descriptor).
+DESCRIPTIONS: dict[str, str] = {
+    'plant.m': 'link mass, kg',
+    'plant.k': 'joint stiffness, N*m/rad',
+    'plant.J': 'motor-side inertia, kg*m^2',
+    'plant.I': 'link inertia, kg*m^2',
+    'plant.g': 'gravity, m/s^2',
+    'plant.l': 'distance joint -> link centre of mass, m',
+    'plant.N': 'torque per volt, N*m/V (tau = N u)',
+    'plant.u_max': 'motor voltage limit, V (|u| <= u_max)',
+    'link_encoder.counts_per_rev': 'link encoder counts per revolution (quadrature edges)',
+    'link_encoder.direction': 'sign of link counts against the positive joint angle (+1 or -1)',
+    'link_encoder.offset': 'link angle when the counter reads 0, rad',
+    'motor_encoder.counts_per_rev': 'motor encoder counts per revolution of the gear output',
+    'motor_encoder.gear_ratio': 'motor turns per gear output turn',
+    'motor_encoder.direction': 'sign of motor counts against the positive joint angle (+1 or -1)',
+    'motor_encoder.offset': 'motor-side angle when the counter reads 0, rad',
+    'control_period': 'control period, s (400 Hz on the STM32 rig)',
+    'synergetic.K': 'last manifold psi3 = x2 - K (x1 - x_sp), 1/s; must be < 0',
+    'synergetic.T2': 'time constant of T2 psi2\' + psi2 = 0, s',
+    'synergetic.T3': 'time constant of T3 psi3\' + psi3 = 0, s',
+    'synergetic.c1': 'finite-time gain of eq. (10)',
+    'synergetic.beta': 'exponent of eq. (10), 0.5 < beta < 1',
+    'synergetic.k1': 'linear gain of eq. (10), 1/s',
+    'synergetic.gamma': 'adaptation gain of eq. (23)',
+    'synergetic.manifold': 'printed: psi3 = x2 - K e; tracking: psi3 = (x2 - x_sp\') - K e',
+    'synergetic.adaptation': "derived: d_hat' = psi1/(gamma J); printed: gamma psi1; off: law (12)",
+    'synergetic.d_max': 'bound of |d_hat|, N*m (Assumption 1)',
+    'shaper.enabled': 'turn any setpoint into a feasible smooth reference (saturation safety)',
+    'shaper.min_duration': 'shortest rest-to-rest move, s',
+    'shaper.max_velocity': 'peak link velocity of a planned move, rad/s',
+    'shaper.max_acceleration': 'peak link acceleration of a planned move, rad/s^2',
+    'estimator.kind': 'state estimator on the encoder angles',
+    'estimator.accel_noise_link': 'Kalman process noise: unmodelled link acceleration, rad/s^2/sqrt(s)',
+    'estimator.accel_noise_motor': 'Kalman process noise: unmodelled motor acceleration, rad/s^2/sqrt(s)',
+    'estimator.disturbance_noise': "random walk of the observer's disturbance state, N*m/sqrt(s)",
+    'estimator.deadzone_link': 'link innovations within this many counts are quantisation',
+    'estimator.deadzone_motor': 'motor innovations within this many counts are quantisation',
+    'pid.kp': 'PID baseline: gain on the motor-side angle error, V/rad',
+    'pid.ki': 'PID baseline: gain on the link error integral, V/(rad*s)',
+    'pid.kd': 'PID baseline: gain on the motor velocity error, V*s/rad',
+    'pid.kl': 'PID baseline: gain on the link velocity error (damps the elastic mode), V*s/rad',
+    'pid.integral_limit': 'anti-windup bound of the error integral, rad*s',
+}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """A node's own parameter (one that is not in :data:`fjm_description.config.RANGES`).
+
+    Parameters
+    ----------
+    default : default value; its type is the parameter's type (float, int, bool, str, list)
+    range : allowed values (:class:`fjm_description.config.Range`), or None for any value
+    description : what it means, with its unit
+    check : optional extra test ``check(value) -> str``: '' when allowed, else the reason
+    read_only : True for parameters that only take effect at start-up
+    """
+
+    default: Any
+    range: Optional[Range] = None
+    description: str = ''
+    check: Optional[Callable[[Any], str]] = None
+    read_only: bool = False
+
+
+def _spec_of(name: str, specs: Optional[Mapping[str, ParamSpec]],
+             overrides: Optional[Mapping[str, Any]] = None) -> ParamSpec:
+    if specs and name in specs:
+        spec = specs[name]
+    elif name in RANGES or name in _DEFAULTS:
+        spec = ParamSpec(_DEFAULTS.get(name), RANGES.get(name), DESCRIPTIONS.get(name, ''))
+    else:
+        raise KeyError(f'{name}: not a configuration parameter; give its ParamSpec')
+    if overrides and name in overrides:
+        spec = ParamSpec(overrides[name], spec.range, spec.description, spec.check, spec.read_only)
+    return spec
+
+
+_DEFAULTS = default_parameters()
+
+
+def validation_message(name: str, value: Any, specs: Optional[Mapping[str, ParamSpec]] = None) -> str:
+    """Why ``name = value`` is refused ('' when allowed).
+
+    Configuration parameters use :func:`fjm_description.config.check_message`;
+    a node's own parameters (``specs``) the same wording with their own range,
+    then their ``check``.
+    """
+    if specs and name in specs:
+        spec = specs[name]
+        rng = spec.range
+        if rng is not None:
+            if isinstance(value, bool) and not rng.choices:
+                return f'{name} = {value!r} is not a number; allowed range {rng.describe()}'
+            if not rng.contains(value):
+                return f'{name} = {value!r} is outside the allowed range {rng.describe()}'
+        if spec.check is not None:
+            return spec.check(value) or ''
+        return ''
+    return check_message(name, value)
+
+
+def _descriptor(name: str, spec: ParamSpec) -> ParameterDescriptor:
+    rng = spec.range
+    desc = ParameterDescriptor(name=name, description=spec.description, read_only=spec.read_only)
+    if rng is not None:
+        desc.additional_constraints = rng.describe()
+        finite = math.isfinite(rng.low) and math.isfinite(rng.high)
+        default = spec.default
+        # descriptors hold closed intervals only; open ends and choices are refused in the callback
+        if finite and not rng.choices and isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(rng.low),
+                                                            to_value=float(rng.high), step=0.0)]
+        elif finite and not rng.choices and isinstance(default, int) and not isinstance(default, bool):
+            desc.integer_range = [IntegerRange(from_value=int(math.ceil(rng.low)),
+                                               to_value=int(math.floor(rng.high)), step=1)]
+    return desc
+
+
+def _coerce_int_override(node, name: str, default: Any) -> None:
+    """Let ``k1: 100`` in a params file (an integer) set a float parameter.
+
+    rclpy refuses an override whose type differs from the declared one; a
+    YAML integer for a float parameter is what a user means, so it is
+    converted before the declaration reads it.
+    """
+    overrides = getattr(node, '_parameter_overrides', None)  # rclpy keeps them here
+    if not overrides or name not in overrides:
+        return
+    p = overrides[name]
+    if isinstance(default, float) and p.type_ == Parameter.Type.INTEGER:
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(p.value))
+
+
+def declare_parameters(node, names: Iterable[str], overrides: Optional[Mapping[str, Any]] = None,
+                       specs: Optional[Mapping[str, ParamSpec]] = None) -> dict[str, Any]:
+    """Declare every dotted name on ``node`` with a descriptor; return ``{name: value}``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    names : dotted names, e.g. ``['plant.m', 'control_period', 'rate']``. Configuration names
+        take their range from :data:`~fjm_description.config.RANGES`, their default from
+        :func:`~fjm_description.config.default_parameters`; other names need a ``specs`` entry.
+    overrides : ``{name: default}`` replacing the default of some names (a node's own defaults)
+    specs : :class:`ParamSpec` of the node's own parameters
+
+    Returns
+    -------
+    dict of the values in effect: the default, or what ``--params-file`` / ``-p`` gave.
+
+    Raises
+    ------
+    fjm_description.config.ConfigError
+        when a value from the command line or a params file is refused; the message
+        names the parameter, the value and the allowed range. Nodes exit with it.
+    """
+    values: dict[str, Any] = {}
+    for name in names:
+        spec = _spec_of(name, specs, overrides)
+        _coerce_int_override(node, name, spec.default)
+        try:
+            p = node.declare_parameter(name, spec.default, _descriptor(name, spec))
+        except InvalidParameterTypeException as exc:
+            kind = type(spec.default).__name__
+            raise ConfigError(f'{name}: expected a {kind} value ({exc})') from None
+        except InvalidParameterValueException:
+            given = getattr(node, '_parameter_overrides', {}).get(name)
+            value = given.value if given is not None else spec.default
+            msg = validation_message(name, value, specs) or \
+                f'{name} = {value!r} is outside the allowed range {spec.range.describe()}'
+            raise ConfigError(msg) from None
+        msg = validation_message(name, p.value, specs)
+        if msg:
+            raise ConfigError(msg)
+        values[name] = p.value
+    return values
+
+
+def unknown_overrides(node, known: Iterable[str] = ()) -> list[str]:
+    """Parameters given to ``node`` (``-p`` / params file) that it neither declared nor knows.
+
+    Configuration names of other nodes (a shared params file) are not reported.
+    Use it to warn about a misspelt ``-p`` that would otherwise be ignored silently.
+    """
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    skip = set(known) | set(_DEFAULTS) | {'use_sim_time', 'start_type_description_service'}
+    return sorted(n for n in overrides if n not in skip and not node.has_parameter(n))
+
+
+def attach_parameter_validation(node, specs: Optional[Mapping[str, ParamSpec]] = None,
+                                on_change: Optional[Callable[[list], None]] = None,
+                                extra_check: Optional[Callable[[Parameter], str]] = None):
+    """Register the runtime parameter checks on ``node``; return the on-set callback.
+
+    * pre-set: an integer given for a float parameter (``ros2 param set ... k1 50``) is
+      converted to float, as the user means;
+    * on-set: each new value is checked with :func:`validation_message` (and
+      ``extra_check(param) -> str``); a refused one returns
+      ``SetParametersResult(successful=False, reason=...)``, so the old value stays. rclpy
+      itself refuses values outside a descriptor's closed range first, with a reason naming
+      the parameter, Min and Max; open ends and string choices, which a descriptor
+      cannot express, are refused here;
+    * post-set: ``on_change(params)`` after the new values are stored (nodes set a flag and
+      apply the change between ticks).
+    """
+    def pre_set(params: list) -> list:
+        out = []
+        for p in params:
+            if p.type_ == Parameter.Type.INTEGER and node.has_parameter(p.name) \
+                    and node.get_parameter(p.name).type_ == Parameter.Type.DOUBLE:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
+
+    def on_set(params: list) -> SetParametersResult:
+        for p in params:
+            reason = validation_message(p.name, p.value, specs)
+            if not reason and extra_check is not None:
+                reason = extra_check(p) or ''
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    node.add_pre_set_parameters_callback(pre_set)
+    node.add_on_set_parameters_callback(on_set)
+    if on_change is not None:
+        node.add_post_set_parameters_callback(on_change)
+    return on_set
+
+
+# --- /diagnostics ---------------------------------------------------------------------------
+
+class Diagnostics:
+    """One ``DiagnosticStatus`` of a node, published on ``/diagnostics`` every ``period`` s.
+
+    Set :attr:`level` / :attr:`message` (or call :meth:`set`) and put counters in
+    :attr:`values` from anywhere in the node; dict assignments are cheap enough for a
+    400 Hz tick. Formatting happens only when the status is published. ``update``, if
+    given, is called just before each publication to refresh level, message and values.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    name : status name (default: the node name)
+    hardware_id : what the status is about (e.g. ``'sim'`` or a serial port)
+    period : s between publications (1 Hz by default)
+    update : ``update(diagnostics) -> None``, optional
+    """
+
+    OK = DiagnosticStatus.OK
+    WARN = DiagnosticStatus.WARN
+    ERROR = DiagnosticStatus.ERROR
+    STALE = DiagnosticStatus.STALE
+
+    def __init__(self, node, name: Optional[str] = None, hardware_id: str = 'fjm', period: float = 1.0,
+                 update: Optional[Callable[['Diagnostics'], None]] = None):
+        self.node = node
+        self.name = name or node.get_name()
+        self.hardware_id = hardware_id
+        self.level = self.WARN
+        self.message = 'starting'
+        self.values: dict[str, Any] = {}
+        self._update = update
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', PUBLISHER_QOS)
+        self._timer = node.create_timer(period, self.publish)
+
+    def set(self, level, message: str, **values: Any) -> None:
+        """Set the level (``Diagnostics.OK`` / ``WARN`` / ``ERROR``), the message and some values."""
+        self.level = level
+        self.message = message
+        self.values.update(values)
+
+    def publish(self) -> None:
+        """Publish the status now (the timer calls this every ``period``)."""
+        if self._update is not None:
+            try:
+                self._update(self)
+            except Exception as exc:  # a diagnostics bug must not stop the node
+                self.level, self.message = self.ERROR, f'diagnostics update failed: {exc!r}'
+        status = DiagnosticStatus(level=self.level, name=self.name, message=str(self.message),
+                                  hardware_id=self.hardware_id,
+                                  values=[KeyValue(key=str(k), value=_text(v)) for k, v in self.values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+def _text(v: Any) -> str:
+    if isinstance(v, float):
+        return f'{v:.6g}'
+    return str(v)
+
+
+# --- executor and clean stop ----------------------------------------------------------------
+
+def make_executor(kind: str = 'events', context=None):
+    """An executor: ``'events'`` (rclpy.experimental.EventsExecutor, the default: about half the
+    CPU and a tighter timer than the polling executor) or ``'single'`` (SingleThreadedExecutor)."""
+    if kind == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except ImportError:  # older rclpy: fall back to the polling executor
+            pass
+    elif kind != 'single':
+        raise ValueError(f'executor = {kind!r} is not one of events, single')
+    return rclpy.executors.SingleThreadedExecutor(context=context)
+
+
+class StopSignal:
+    """SIGINT/SIGTERM handler that only records the signal, so the spin loop ends cleanly.
+
+    Use with ``rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)``: the
+    context then stays valid after the signal, so a node can still publish its last word
+    (the controller's 0 V) before it is destroyed, and the process exits 0.
+    """
+
+    def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)):
+        self.signum: Optional[int] = None
+        for s in signals:
+            signal.signal(s, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+
+def spin_until_stopped(executor, stop: StopSignal, poll: float = 0.1) -> None:
+    """Spin ``executor`` until ``stop`` has seen a signal or the context is shut down.
+
+    ``spin_once`` with a short timeout lets the Python signal handler run between
+    callbacks (it cannot run while the executor waits in C).
+    """
+    context = executor.context
+    while not stop and context.ok():
+        executor.spin_once(timeout_sec=poll)
+
+
+__all__ = [
+    'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
+    'PUBLISHER_QOS', 'LATEST_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
+    'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
+    'attach_parameter_validation', 'Diagnostics', 'make_executor', 'StopSignal', 'spin_until_stopped',
+]
