@@ -24,8 +24,11 @@ $(STAMP): requirements.txt $(foreach p,$(PKGS),$(p)/setup.py)
 demo: setup
 	$(BIN)/fjm-run --scenario paper-step --out out/demo
 
+# Package linter tests first (one pytest per package: they share file names, as in ros2/examples),
+# then the suite.
 test: setup firmware
-	$(BIN)/python -m pytest -q tests $(foreach p,$(PKGS),$(p)/test)
+	for p in $(PKGS); do $(BIN)/python -m pytest -q -p no:cacheprovider $$p/test || exit 1; done
+	$(BIN)/python -m pytest -q tests
 
 firmware:
 	$(MAKE) -C fjm_bridge/firmware

@@ -54,7 +54,6 @@ class LawOutput(NamedTuple):
     fault: str = ''     # '' when OK, else why u was forced to 0 V
 
 
-
 class SynergeticLaw:
     """Adaptive finite-time synergetic law, eqs. (9)-(25).
 

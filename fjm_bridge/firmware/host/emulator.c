@@ -425,6 +425,7 @@ static void rx_bytes(int64_t now)
 
 static void print_stats(void)
 {
+    if (g_txlog) fflush(g_txlog);
     event("STATS boot_counter=%u rx_frames=%u rx_errors=%u cmd_seq_gaps=%u cmd_missed=%u watchdog_trips=%u "
           "tx_frames=%u tx_dropped=%u tx_lost=%lu tx_bytes=%lu rx_bytes=%lu tx_corrupted=%lu tx_dropped_bytes=%lu "
           "ticks=%u out_mv=%d out_enable=%d connected=%d",

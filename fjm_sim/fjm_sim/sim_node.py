@@ -1,0 +1,298 @@
+"""``sim``: the flexible-joint manipulator in real time (rclpy).
+
+A wall-clock timer at ``rate`` Hz advances :class:`fjm_sim.plant.Plant` by the
+measured elapsed time (RK4, ``substeps`` sub-steps per nominal period) and
+publishes what the encoders read. The node only wires ROS to
+:mod:`fjm_sim.plant`, :mod:`fjm_sim.encoder` and :mod:`fjm_sim.disturbance`.
+
+Topics
+------
+subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 1, newest wins)
+    Applied from the moment it is received (the integration splits the tick
+    at each receipt), clamped to +-``plant.u_max``; NaN is applied as 0 V.
+    ``command_timeout`` s after the last command the motor gets 0 V.
+publishes ``/joint_states`` (sensor_msgs/JointState)
+    ``link_joint``, ``motor_joint``: position = the encoder reading (rad,
+    quantised, :class:`fjm_sim.encoder.Encoder`), velocity = the backward
+    difference of the published angles over ``velocity_window`` samples (rad/s,
+    :class:`fjm_sim.encoder.DifferenceVelocity`; for tools, the controller
+    ignores it). Header stamp = the node clock at publication.
+publishes ``/fjm/sim/true_state`` (std_msgs/Float64MultiArray), if ``publish_true_state``
+    Fields (layout ``dim[0].label``): ``t`` (s of sim time since start),
+    ``x1`` (rad), ``x2`` (rad/s), ``x3`` (rad), ``x4`` (rad/s), ``u_applied``
+    (V, the voltage on the motor at the end of the tick), ``d`` (N*m).
+publishes ``/diagnostics`` at 1 Hz: commands received, timeouts, applied voltage.
+
+Parameters
+----------
+``plant.*``, ``link_encoder.*``, ``motor_encoder.*`` as in
+``fjm_description/config/plant.yaml`` (``--params-file`` loads it); ``rate``
+(Hz), ``substeps``, ``command_timeout`` (s); ``disturbance.kind`` (constant |
+step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
+``.before``, ``.after`` (step: s, N*m), ``.amplitude``, ``.omega``, ``.phase``,
+``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb`` (N*m),
+``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2, x3,
+x4] (read-only); ``publish_true_state``; ``velocity_window``. Changes at runtime
+are validated and take effect at the next tick.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from fjm_description.config import ConfigError, Range, plant_from_parameters
+from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec, StopSignal,
+                                        attach_parameter_validation, declare_parameters, joint_state_msg,
+                                        labelled_array, make_executor, spin_until_stopped,
+                                        unknown_overrides)
+from fjm_sim.disturbance import from_spec
+from fjm_sim.encoder import DifferenceVelocity, Encoder
+from fjm_sim.plant import Friction, Plant, clamp
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+#: Fields of /fjm/sim/true_state, in order.
+TRUE_STATE_FIELDS = ('t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd')
+
+_NONNEG = Range(0.0, math.inf)
+_ANY = Range(-math.inf, math.inf)
+
+
+def _state_check(value) -> str:
+    if len(value) != 4 or not all(math.isfinite(v) for v in value):
+        return f'initial_state = {list(value)!r} must be 4 finite numbers [x1, x2, x3, x4] (rad, rad/s, rad, rad/s)'
+    return ''
+
+
+#: The sim's own parameters (the plant ones come from fjm_description.config).
+SIM_PARAMETERS = {
+    'rate': ParamSpec(400.0, Range(1.0, 10000.0), 'timer and /joint_states rate, Hz'),
+    'substeps': ParamSpec(10, Range(1, 1000), 'RK4 sub-steps per nominal period 1/rate'),
+    'command_timeout': ParamSpec(0.05, Range(0.0, 10.0, low_open=True),
+                                 'apply 0 V when no /fjm/motor_voltage came for this long, s'),
+    'disturbance.kind': ParamSpec('constant', Range(choices=('constant', 'step', 'sinusoid')),
+                                  'input disturbance d(t) model (fjm_sim.disturbance)'),
+    'disturbance.value': ParamSpec(0.0, _ANY, 'constant disturbance, N*m'),
+    'disturbance.time': ParamSpec(0.0, _NONNEG, 'step: time of the step, s since start'),
+    'disturbance.before': ParamSpec(0.0, _ANY, 'step: d before the step, N*m'),
+    'disturbance.after': ParamSpec(0.0, _ANY, 'step: d from the step on, N*m'),
+    'disturbance.amplitude': ParamSpec(0.0, _ANY, 'sinusoid: amplitude, N*m'),
+    'disturbance.omega': ParamSpec(1.0, _ANY, 'sinusoid: angular frequency, rad/s'),
+    'disturbance.phase': ParamSpec(0.0, _ANY, 'sinusoid: phase, rad'),
+    'disturbance.offset': ParamSpec(0.0, _ANY, 'sinusoid: offset, N*m'),
+    'friction.coulomb': ParamSpec(0.0, _NONNEG, 'motor Coulomb friction, N*m'),
+    'friction.viscous': ParamSpec(0.0, _NONNEG, 'motor viscous friction, N*m*s/rad'),
+    'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], None,
+                               'initial [x1, x2, x3, x4], rad, rad/s, rad, rad/s', _state_check, read_only=True),
+    'publish_true_state': ParamSpec(True, None, 'publish /fjm/sim/true_state (for evaluation)'),
+    'velocity_window': ParamSpec(8, Range(1, 1000), 'samples of the /joint_states velocity difference'),
+    'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
+}
+
+PLANT_NAMES = ('plant.m', 'plant.k', 'plant.J', 'plant.I', 'plant.g', 'plant.l', 'plant.N', 'plant.u_max',
+               'link_encoder.counts_per_rev', 'link_encoder.direction', 'link_encoder.offset',
+               'motor_encoder.counts_per_rev', 'motor_encoder.gear_ratio', 'motor_encoder.direction',
+               'motor_encoder.offset')
+
+_DIST_FIELDS = {'constant': ('value',), 'step': ('time', 'after', 'before'),
+                'sinusoid': ('amplitude', 'omega', 'phase', 'offset')}
+
+
+def disturbance_spec(params: dict) -> dict:
+    """The :func:`fjm_sim.disturbance.from_spec` dict of the ``disturbance.*`` parameters."""
+    kind = params['disturbance.kind']
+    return {'kind': kind, **{f: params[f'disturbance.{f}'] for f in _DIST_FIELDS[kind]}}
+
+
+class SimNode(Node):
+    """The plant in real time; see the module docstring for topics and parameters."""
+
+    def __init__(self):
+        super().__init__('sim')
+        self.params = declare_parameters(self, PLANT_NAMES + tuple(SIM_PARAMETERS), specs=SIM_PARAMETERS)
+        for name in unknown_overrides(self):
+            self.get_logger().warn(f'ignoring parameter {name!r}: the sim has no such parameter')
+        self._build()
+        self.plant.reset(self.params['initial_state'])
+        self._changed = False
+        attach_parameter_validation(self, SIM_PARAMETERS, on_change=self._on_change)
+
+        # latest command: value (V, already clamped) and receipt time (monotonic ns)
+        self._u_cmd = 0.0
+        self._t_cmd = None
+        self._pending = []          # (t_ns, u) received since the last tick, in order
+        self.commands = 0
+        self.bad_commands = 0
+        self.timeouts = 0
+        self._timed_out = True
+        self.ticks = 0
+        self.overruns = 0
+
+        self._js = joint_state_msg(self.get_clock().now().to_msg(), 0.0, 0.0, 0.0, 0.0)
+        self._js_pub = self.create_publisher(JointState, '/joint_states', PUBLISHER_QOS)
+        self._true = labelled_array(TRUE_STATE_FIELDS)
+        self._true_pub = self.create_publisher(type(self._true), '/fjm/sim/true_state', PUBLISHER_QOS)
+        self.create_subscription(Float64, '/fjm/motor_voltage', self._on_command, LATEST_QOS)
+        self.diagnostics = Diagnostics(self, hardware_id='sim', update=self._fill_diagnostics)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        self._start_timer()
+
+    # -- configuration ---------------------------------------------------------------------
+    def _build(self) -> None:
+        """(Re)build plant model, encoders, disturbance and friction from ``self.params``."""
+        p = self.params
+        cfg = plant_from_parameters(p)
+        dist = from_spec(disturbance_spec(p))
+        fr = Friction(p['friction.coulomb'], p['friction.viscous']) \
+            if p['friction.coulomb'] > 0 or p['friction.viscous'] > 0 else None
+        if getattr(self, 'plant', None) is None:
+            self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'])
+        else:  # keep the state: a new model from the next tick on
+            self.plant.p, self.plant.disturbance, self.plant.friction = cfg, dist, fr
+        self.link_enc = Encoder.from_config(cfg.link_encoder)
+        self.motor_enc = Encoder.from_config(cfg.motor_encoder)
+        if getattr(self, '_vel_window', None) != p['velocity_window']:
+            self._vel_window = p['velocity_window']
+            self.link_vel = DifferenceVelocity(self._vel_window)
+            self.motor_vel = DifferenceVelocity(self._vel_window)
+        self.period = 1.0 / p['rate']
+        self.timeout_ns = int(p['command_timeout'] * 1e9)
+
+    def _on_change(self, params) -> None:
+        for prm in params:
+            self.params[prm.name] = prm.value
+        self._changed = True      # applied at the start of the next tick
+
+    def _apply_changes(self) -> None:
+        self._changed = False
+        old_period = self.period
+        try:
+            self._build()
+        except (ConfigError, ValueError) as exc:  # validated already; keep running on the old model
+            self.get_logger().error(f'parameter change not applied: {exc}')
+            return
+        if self.period != old_period:
+            self._start_timer()
+
+    def _start_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._last_ns = time.monotonic_ns()
+        self._timer = self.create_timer(self.period, self._tick, clock=self._steady)
+
+    # -- input ------------------------------------------------------------------------------
+    def _on_command(self, msg: Float64) -> None:
+        u = msg.data
+        if not math.isfinite(u):
+            self.bad_commands += 1   # never reaches the motor: 0 V
+        self._pending.append((time.monotonic_ns(), clamp(u, self.plant.p.u_max)))
+        self.commands += 1
+
+    # -- the tick ---------------------------------------------------------------------------
+    def _advance(self, t0: int, t1: int) -> None:
+        """Integrate from t0 to t1 (monotonic ns) with the held command, 0 V after its timeout."""
+        if self._t_cmd is not None:
+            t_off = self._t_cmd + self.timeout_ns
+            if t_off < t1:
+                if t_off > t0:
+                    self._integrate(self._u_cmd, t_off - t0)
+                    t0 = t_off
+                self._u_cmd = 0.0
+                self._t_cmd = None
+                self.timeouts += 1
+                self._timed_out = True
+            else:
+                self._integrate(self._u_cmd, t1 - t0)
+                return
+        if t1 > t0:
+            self._integrate(0.0, t1 - t0)
+
+    def _integrate(self, u: float, dt_ns: int) -> None:
+        dt = dt_ns * 1e-9
+        # sub-steps in proportion to the nominal period, so a short segment stays cheap
+        self.plant.substeps = max(1, math.ceil(self.params['substeps'] * dt / self.period - 1e-9))
+        self.plant.step(u, dt)
+
+    def _tick(self) -> None:
+        if self._changed:
+            self._apply_changes()
+        now = time.monotonic_ns()
+        t0 = self._last_ns
+        self._last_ns = now
+        if now - t0 > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
+            self.overruns += 1
+            t0 = now - int(self.period * 1e9)
+        pending, self._pending = self._pending, []
+        for t_rx, u in pending:
+            t_rx = min(max(t_rx, t0), now)
+            self._advance(t0, t_rx)
+            t0 = t_rx
+            self._u_cmd, self._t_cmd = u, t_rx
+            self._timed_out = False
+        self._advance(t0, now)
+        self.ticks += 1
+
+        plant = self.plant
+        x = plant.x
+        t = plant.t
+        y1 = self.link_enc.measure(x[0])
+        y3 = self.motor_enc.measure(x[2])
+        self._js_pub.publish(joint_state_msg(self.get_clock().now().to_msg(), y1, y3,
+                                             self.link_vel.update(y1, t), self.motor_vel.update(y3, t),
+                                             self._js))
+        if self.params['publish_true_state']:
+            d = self._true.data
+            d[0] = t
+            d[1], d[2], d[3], d[4] = x
+            d[5] = plant.applied_voltage
+            d[6] = plant.disturbance_at(t)
+            self._true_pub.publish(self._true)
+
+    def _fill_diagnostics(self, diag: Diagnostics) -> None:
+        if self.commands == 0:
+            diag.level, diag.message = diag.WARN, 'waiting for /fjm/motor_voltage; applying 0 V'
+        elif self._timed_out:
+            diag.level, diag.message = diag.WARN, (f'no /fjm/motor_voltage for {self.params["command_timeout"]:g} s; '
+                                                   'applying 0 V')
+        elif self.bad_commands:
+            diag.level, diag.message = diag.WARN, 'running; NaN commands were applied as 0 V'
+        else:
+            diag.level, diag.message = diag.OK, 'running'
+        diag.values.update(commands_received=self.commands, bad_commands=self.bad_commands,
+                           command_timeouts=self.timeouts, applied_voltage=self.plant.applied_voltage,
+                           ticks=self.ticks, sim_time=self.plant.t, stalls=self.overruns,
+                           link_angle=self.plant.x[0], disturbance=self.plant.disturbance_at(self.plant.t))
+
+
+def main(args=None) -> int:
+    """Run the sim until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
+    node = None
+    try:
+        node = SimNode()
+        executor = make_executor(node.params['executor'])
+        executor.add_node(node)
+        spin_until_stopped(executor, stop)
+        return 0
+    except ConfigError as exc:
+        print(f'sim: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())
