@@ -128,7 +128,7 @@ def test_watchdog_stops_the_motor_within_50_ms_of_the_last_command(emulator):
     ev = parse_kv(emu.wait_for('EVENT watchdog', timeout=2.0))   # commands stopped: the MCU cuts the output
     assert 0.0 < ev['off_after_ms'] <= 50.0
     msgs = host.read_for(0.1)
-    after = states(msgs)
+    after = [x for x in states(msgs) if x.t_us >= ev['t_us']]   # older frames were still in the pty buffer
     assert after and all(x.watchdog and not x.enabled and x.u_mv == 0 for x in after)
     errs = [m for m in msgs if isinstance(m, p.ErrorReport)]
     assert [(e.name, e.count) for e in errs] == [('watchdog', 1)]

@@ -1,7 +1,9 @@
 """End to end: ``fjm-run`` on a shortened case 1 — sim, controller, setpoint and recorder as processes.
 
-0 -> pi/2 within 3 s, d = 50 N*m, over DDS on loopback (conftest sets the
-domain). The bounds are 1.5 x the core's offline floors (issue 2: Ts <= 0.50 s,
+Case 1 shortened to 8 s (0 -> pi/2, then -> -pi/2 at 5 s), d = 50 N*m, over DDS on
+loopback (conftest sets the domain). 8 s because with the paper's gains d_hat converges with a
+time constant of about 2.5 s: offline it is 35.7 N*m at 3 s and 47.0 N*m at 8 s.
+The bounds are 1.5 x the core's offline floors (issue 2: Ts <= 0.50 s,
 overshoot <= 1 %, |e_ss| <= 1 count of 4000/rev): what the nodes add — wall-clock
 timers, DDS latency, separate processes — may cost a little, not more.
 """
@@ -25,7 +27,7 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from fjm_controller.recorder import CONTRACT_TOPICS  # noqa: E402
 
 RUN = Path(sys.executable).parent / 'fjm-run'
-DURATION = 3.0                  # s
+DURATION = 8.0                  # s (see the module docstring)
 D = 50.0                        # N*m
 RATE = 400.0                    # Hz, /joint_states (sim) and /fjm/motor_voltage (controller)
 COUNT = 2 * math.pi / 4000      # rad, one count of the link encoder
@@ -98,19 +100,23 @@ def test_runner_exits_cleanly_and_says_where_things_are(run):
     out = run['out']
     assert str(out / 'bag') in run['stdout']
     assert str(out / 'report') in run['stdout']
-    # the Table 1 line: the paper's row and this run's
-    assert '| paper (simulation) |' in run['stdout']
-    assert '| paper-step |' in run['stdout']
+    # the Table 1 line of this run, as written to metrics.md
+    table = (out / 'report' / 'metrics.md').read_text().strip()
+    assert '| paper-step |' in table
+    assert table in run['stdout']
     assert not (out / 'pids.json').exists(), 'the runner must reap every node'
 
 
 def test_link_settles_within_the_floors(run):
     metrics = json.loads((run['out'] / 'report' / 'metrics.json').read_text())
-    seg = metrics['segments'][0]
-    assert seg['from'] == pytest.approx(0.0, abs=1e-9) and seg['to'] == pytest.approx(math.pi / 2)
-    assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, seg
-    assert seg['overshoot_pct'] <= PO_MAX, seg
-    assert abs(seg['steady_state_error_rad']) <= ESS_MAX, seg
+    segs = metrics['segments']
+    assert len(segs) == 2, segs
+    assert segs[0]['from'] == pytest.approx(0.0, abs=1e-6) and segs[0]['to'] == pytest.approx(math.pi / 2)
+    assert segs[1]['to'] == pytest.approx(-math.pi / 2)
+    for seg in segs:
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, seg
+        assert seg['overshoot_pct'] <= PO_MAX, seg
+        assert abs(seg['steady_state_error_rad']) <= ESS_MAX, seg
 
 
 def _window(bag):
@@ -140,3 +146,55 @@ def test_rates_hold_400_hz_over_the_run(bag, topic):
     n = sum(1 for t, _ in bag['msgs'][topic] if t0 <= t < t1)
     expected = RATE * DURATION
     assert abs(n - expected) <= 0.03 * expected, f'{topic}: {n} messages in {DURATION} s, expected {expected:.0f}'
+
+
+def test_a_node_that_crashes_makes_the_runner_fail_and_nothing_is_left_running(tmp_path):
+    """A controller refusing its parameters (beta outside (0.5, 1)) exits at start: fjm-run says so, exits 1."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    synergetic:\n      beta: 1.5\n')
+    out = tmp_path / 'run'
+    cmd = [str(RUN), '--duration', '1', '--out', str(out), '--params-file', str(bad), '--startup-timeout', '60']
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+        _kill_left_over(out)
+    assert proc.returncode == 1, stdout
+    assert 'controller' in stdout and 'exited' in stdout
+    assert 'beta' in (out / 'logs' / 'controller.log').read_text()  # the node's own reason, kept
+    run = json.loads((out / 'run.json').read_text())
+    assert 'controller' in run['crashed']
+    for name, info in run['processes'].items():  # every node it started is gone (reaped)
+        with pytest.raises(ProcessLookupError):
+            os.kill(info['pid'], 0)
+    assert (out / 'bag' / 'metadata.yaml').is_file(), 'the recorder still closes a readable bag'
+
+
+def test_children_stay_on_loopback_unless_told_otherwise(monkeypatch, tmp_path):
+    from fjm_controller.runner import child_environment
+
+    base = {'ROS_STATIC_PEERS': '192.168.1.7', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '7'}
+    env, lock = child_environment(base, 'LOCALHOST', tmp_path)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert 'ROS_STATIC_PEERS' not in env  # static peers would reach another host
+    assert env['ROS_DOMAIN_ID'] == '7' and lock is None  # the caller's domain is kept
+    env, _ = child_environment(base, 'SUBNET', tmp_path)  # a deployment across hosts
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and env['ROS_STATIC_PEERS'] == '192.168.1.7'
+
+
+def test_a_domain_id_is_claimed_when_none_is_set(tmp_path):
+    from fjm_controller.runner import child_environment
+
+    env, lock = child_environment({}, 'LOCALHOST', tmp_path)
+    try:
+        domain = int(env['ROS_DOMAIN_ID'])
+        assert 1 <= domain <= 100
+        assert domain != int(os.environ['ROS_DOMAIN_ID'])  # not this test session's own domain
+        env2, lock2 = child_environment({}, 'LOCALHOST', tmp_path)
+        lock2.unlink()
+        assert env2['ROS_DOMAIN_ID'] != env['ROS_DOMAIN_ID']  # a second run gets another one
+    finally:
+        lock.unlink()

@@ -43,18 +43,24 @@ def _labelled(values: dict, one_dim: bool = True):
     return M['std_msgs/msg/Float64MultiArray'](layout=layout, data=np.array(list(values.values()), dtype=float))
 
 
-def _traj(points, stamp_ns=0):
+def _traj(points, stamp_ns=0, derivatives=None):
+    """JointTrajectory of ``[(time_from_start, position)]``; ``derivatives``: ``(v, a)`` of a one-point sample."""
     P = M['trajectory_msgs/msg/JointTrajectoryPoint']
     D = M['builtin_interfaces/msg/Duration']
     header = M['std_msgs/msg/Header'](stamp=_time(stamp_ns), frame_id='')
-    pts = [P(positions=np.array([p], dtype=float), velocities=np.array([], dtype=float),
-             accelerations=np.array([], dtype=float), effort=np.array([], dtype=float),
+    v, a = ([derivatives[0]], [derivatives[1]]) if derivatives else ([], [])
+    pts = [P(positions=np.array([p], dtype=float), velocities=np.array(v, dtype=float),
+             accelerations=np.array(a, dtype=float), effort=np.array([], dtype=float),
              time_from_start=D(sec=int(t), nanosec=int(round((t % 1) * 1e9)))) for t, p in points]
     return M['trajectory_msgs/msg/JointTrajectory'](header=header, joint_names=['link_joint'], points=pts)
 
 
-def write_bag(path: Path, storage: StoragePlugin, true_state: bool = True, reference=None) -> None:
-    """A run: x_sp steps 0 -> 1 rad at STEP_AT, x1 = 1 - exp(-(t - STEP_AT)/TAU), d_hat -> 50."""
+def write_bag(path: Path, storage: StoragePlugin, true_state: bool = True, reference=None, lag=None) -> None:
+    """A run: x_sp steps 0 -> 1 rad at STEP_AT, x1 = 1 - exp(-(t - STEP_AT)/TAU), d_hat -> 50.
+
+    ``lag(t)`` (s) delays the receive times of the sim's topics, as a recorder starved on a
+    loaded machine receives them; the header stamps stay the publication times.
+    """
     with Writer(path, version=8 if storage == StoragePlugin.SQLITE3 else 9, storage_plugin=storage) as w:
         c = {name: w.add_connection(name, typ, typestore=TS) for name, typ in (
             ('/joint_states', 'sensor_msgs/msg/JointState'), ('/fjm/motor_voltage', 'std_msgs/msg/Float64'),
@@ -64,6 +70,8 @@ def write_bag(path: Path, storage: StoragePlugin, true_state: bool = True, refer
             ('/fjm/sim/true_state', 'std_msgs/msg/Float64MultiArray'))}
 
         def put(topic, t, msg):
+            if lag is not None and topic in ('/fjm/sim/true_state', '/joint_states'):
+                t = t + lag(t)
             w.write(c[topic], T_BASE + int(round(t * 1e9)), TS.serialize_cdr(msg, c[topic].msgtype))
 
         for k in range(int(T_END * RATE)):
@@ -84,7 +92,7 @@ def write_bag(path: Path, storage: StoragePlugin, true_state: bool = True, refer
             put('/fjm/controller_state', t + 2e-4, _labelled({'x_ref': x1, 'x_hat2': x2 + 0.01, 'x_hat4': 7.0},
                                                              one_dim=False))
             if t >= STEP_AT and reference is None:
-                put('/fjm/reference', t, _traj([(0.0, 1.0)]))
+                put('/fjm/reference', t, _traj([(0.0, 1.0)], stamp_ns=T_BASE + int(round(t * 1e9))))
         for t, msg in reference or ():
             put('/fjm/reference', t, msg)
 
@@ -135,6 +143,24 @@ def test_multi_point_reference_is_sampled_as_a_trajectory(tmp_path):
     assert data['x_sp'][-1] == 1.0
 
 
+def test_streamed_moving_setpoint_is_read_as_the_controller_reads_it(tmp_path):
+    """cos t streamed at 50 Hz with velocity and acceleration: x_sp on the 400 Hz samples is cos t.
+
+    Held flat between messages it would lag by up to |x_sp'| / 50 Hz = 0.02 rad, the whole
+    tracking band of the paper's case 2.
+    """
+    stream = []
+    for k in range(int((T_END - STEP_AT) * 50)):
+        t = STEP_AT + k / 50
+        tau = t - STEP_AT
+        stream.append((t, _traj([(0.0, math.cos(tau))], stamp_ns=T_BASE + int(round(t * 1e9)),
+                                derivatives=(-math.sin(tau), -math.cos(tau)))))
+    bag = tmp_path / 'bag'
+    write_bag(bag, StoragePlugin.MCAP, reference=stream)
+    data, _ = signals_from_bag(bag)
+    assert np.max(np.abs(data['x_sp'] - np.cos(data['t']))) < 1e-3
+
+
 def test_a_bag_without_voltage_is_refused_with_a_reason(tmp_path):
     bag = tmp_path / 'bag'
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
@@ -147,3 +173,21 @@ def test_a_bag_without_voltage_is_refused_with_a_reason(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 1
     assert '/fjm/motor_voltage' in res.stderr
+
+
+def test_a_lagging_recorder_does_not_shift_the_settling_time(tmp_path):
+    """Samples around the band entry received in one burst 60 ms late: stamps keep Ts right."""
+    t_entry = STEP_AT + TAU * math.log(50)
+    burst_end = t_entry + 0.06
+
+    def lag(t):
+        return burst_end - t if t_entry - 0.1 <= t < burst_end else 0.0
+
+    bag = tmp_path / 'bag'
+    write_bag(bag, StoragePlugin.MCAP, lag=lag)
+    from fjm_controller.report import make_report
+    ts = make_report(bag, tmp_path / 'stamp').metrics['segments'][0]['settling_time_s']
+    assert ts == pytest.approx(TAU * math.log(50), abs=3e-3)
+    # on receive times alone the burst moves the entry to the end of the burst
+    ts_rx = make_report(bag, tmp_path / 'rx', time_base='receive').metrics['segments'][0]['settling_time_s']
+    assert ts_rx > TAU * math.log(50) + 0.03

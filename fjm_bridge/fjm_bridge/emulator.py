@@ -73,12 +73,14 @@ class PlantServer:
     """Answers the emulator's plant requests with :class:`fjm_sim.plant.Plant` and two encoders."""
 
     def __init__(self, plant_cfg, disturbance=0.0, x0=(0.0, 0.0, 0.0, 0.0), hold=True,
-                 state_log=None):
+                 state_log=None, coulomb=0.0, viscous=0.0):
         from fjm_sim.disturbance import from_spec
         from fjm_sim.encoder import Encoder
-        from fjm_sim.plant import Plant
+        from fjm_sim.plant import Friction, Plant
         self.cfg = plant_cfg
-        self.plant = Plant(plant_cfg, x0=x0, disturbance=from_spec(disturbance), substeps=1)
+        friction = Friction(coulomb, viscous) if coulomb > 0 or viscous > 0 else None
+        self.plant = Plant(plant_cfg, x0=x0, disturbance=from_spec(disturbance), friction=friction,
+                           substeps=1)
         self.link = Encoder.from_config(plant_cfg.link_encoder)
         self.motor = Encoder.from_config(plant_cfg.motor_encoder)
         self.hold = hold            # frozen at x0 until the output is first nonzero
@@ -135,6 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="python: fjm_sim.plant.Plant; pattern: counts = tick index (benchmarks)")
     ap.add_argument('--params-file', help='plant.yaml to load (default: the package one)')
     ap.add_argument('--disturbance', type=float, default=0.0, help='constant input disturbance d, N*m')
+    ap.add_argument('--friction-coulomb', type=float, default=0.0, help='motor Coulomb friction, N*m')
+    ap.add_argument('--friction-viscous', type=float, default=0.0, help='motor viscous friction, N*m*s/rad')
     ap.add_argument('--x0', type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0), metavar='X',
                     help='initial plant state (rad, rad/s, rad, rad/s)')
     ap.add_argument('--no-hold', action='store_true',
@@ -151,7 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--corrupt-rx', type=float)
     ap.add_argument('--delay-ms', type=float, default=0.0)
     ap.add_argument('--tx-log', help='log every STATE frame the MCU sent (values before fault injection)')
+    ap.add_argument('--rx-log', help='log every valid COMMAND the MCU received')
     ap.add_argument('--seed', type=int, default=12345)
+    ap.add_argument('--realtime-priority', type=int, default=60,
+                    help='SCHED_FIFO priority of the emulator and its plant (0: normal scheduling). Above '
+                         "the nodes' 50: a real MCU does not wait for the host's CPU")
     ap.add_argument('--binary', help='emulator binary (default: firmware/build/fjm_emulator, built if missing)')
     return ap
 
@@ -162,6 +170,7 @@ def emulator_argv(args, plant_cfg, plant_fds=None) -> list:
             '--boot-counter', str(args.boot_counter), '--boot-ms', str(args.boot_ms),
             '--t0-us', str(args.t0_us), '--corrupt', f'{args.corrupt:g}', '--drop', f'{args.drop:g}',
             '--delay-ms', f'{args.delay_ms:g}', '--seed', str(args.seed),
+            '--realtime-priority', str(args.realtime_priority),
             '--u-max-mv', str(int(round(min(plant_cfg.u_max, 32.767) * 1000))),
             '--link-cpr', str(plant_cfg.link_encoder.counts_per_rev),
             '--motor-cpr', str(plant_cfg.motor_encoder.counts_per_rev)]
@@ -175,6 +184,8 @@ def emulator_argv(args, plant_cfg, plant_fds=None) -> list:
         argv += ['--link', args.link]
     if args.tx_log:
         argv += ['--tx-log', args.tx_log]
+    if args.rx_log:
+        argv += ['--rx-log', args.rx_log]
     argv += ['--plant-fd', f'{plant_fds[0]},{plant_fds[1]}'] if plant_fds else ['--pattern']
     return argv
 
@@ -211,13 +222,23 @@ def main(argv=None) -> int:
             return child.wait()
         for fd in child_fds:
             os.close(fd)
+        if args.realtime_priority > 0:   # the plant answers the MCU's ticks; same priority as it
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
+            except (OSError, AttributeError):
+                pass
         server = PlantServer(plant_cfg, args.disturbance, tuple(args.x0), hold=not args.no_hold,
-                             state_log=log)
+                             state_log=log, coulomb=args.friction_coulomb, viscous=args.friction_viscous)
         server.serve(*parent_fds)
         return child.wait()
     finally:
         if log is not None:
             log.close()
+        for fd in parent_fds or ():
+            try:
+                os.close(fd)   # the emulator sees EOF on the plant pipe and exits
+            except OSError:
+                pass
         if child.poll() is None:
             child.send_signal(signal.SIGTERM)
             try:

@@ -41,7 +41,7 @@ class LinkConfig:
     link_encoder: Encoder = field(default_factory=lambda: Encoder(4000))
     motor_encoder: Encoder = field(default_factory=lambda: Encoder(16896))
     u_max: float = 12.0                 # V, clamp of forwarded commands
-    command_timeout: float = 0.05       # s without a controller command -> 0 V, disable
+    command_timeout: float = 0.03       # s without a controller command -> 0 V, disable (MCU: 50 ms)
     state_timeout: float = 0.1          # s without a fresh valid STATE -> ERROR, commands blocked
     keepalive_period: float = 0.02      # s between disable frames while idle
     hello_retry: float = 0.1            # s between HELLO requests while waiting for one

@@ -35,6 +35,7 @@ class EmulatorProcess:
         self.workdir = Path(workdir)
         self.link = str(self.workdir / f'{name}-tty')
         self.tx_log = self.workdir / f'{name}-tx.log'
+        self.rx_log = self.workdir / f'{name}-rx.log'
         self.args = list(args)
         self.lines: list = []
         self._q: queue.Queue = queue.Queue()
@@ -45,7 +46,7 @@ class EmulatorProcess:
         cmd = [str(EMULATOR) if EMULATOR.exists() else sys.executable]
         if not EMULATOR.exists():
             cmd += ['-m', 'fjm_bridge.emulator']
-        cmd += ['--link', self.link, '--tx-log', str(self.tx_log)] + self.args
+        cmd += ['--link', self.link, '--tx-log', str(self.tx_log), '--rx-log', str(self.rx_log)] + self.args
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, bufsize=1, start_new_session=True)
         threading.Thread(target=self._reader, daemon=True).start()
@@ -96,6 +97,20 @@ class EmulatorProcess:
             if len(parts) == len(keys):
                 out.append(dict(zip(keys, map(int, parts))))
         return out
+
+    def rx_commands(self) -> list:
+        """The valid COMMAND frames the firmware received: dicts of t_us, seq, u_mv, flags, real_ns."""
+        keys = ('t_us', 'seq', 'u_mv', 'flags', 'real_ns')
+        try:
+            text = self.rx_log.read_text()
+        except OSError:
+            return []
+        return [dict(zip(keys, map(int, line.split()))) for line in text.splitlines()
+                if len(line.split()) == len(keys)]
+
+    def flush_logs(self) -> None:
+        """Make the emulator write its logs out (answers with a STATS line)."""
+        self.stats()
 
     def stop(self) -> None:
         if self.proc is None:

@@ -67,6 +67,11 @@ class ControlLoop:
         self.set_controller(controller)
         self.reset(0.0, 0.0)
 
+    @property
+    def max_dt(self) -> float:
+        """Longest period accepted (s): 20 control periods, the 50 ms command timeout at 400 Hz."""
+        return 20.0 * self.gains.control_period
+
     # -- configuration, applied between ticks ---------------------------------------------
     def set_controller(self, name: str) -> None:
         """Select 'synergetic', 'synergetic-nonadaptive' or 'pid'."""
@@ -140,7 +145,8 @@ class ControlLoop:
         ----------
         link_angle, motor_angle : measured angles, rad (encoder readings)
         reference : raw setpoint sample (x_sp and up to four derivatives)
-        dt : s since the previous step (the measured period)
+        dt : s since the previous step (the measured period); more than :attr:`max_dt`
+            is a fault (the loop stalled)
         exact_state : true state, used only with the 'exact' estimator
         """
         try:
@@ -151,7 +157,9 @@ class ControlLoop:
     def _step(self, y1, y3, reference, dt, exact_state) -> LoopOutput:
         if not (math.isfinite(y1) and math.isfinite(y3)):
             return self._fault('nan_measurement')
-        if not (math.isfinite(dt) and 0.0 < dt < 1.0):
+        # a period far beyond the nominal one means the loop stalled: the actuator side has
+        # timed out to 0 V meanwhile, so the estimate and the law's state no longer hold
+        if not (math.isfinite(dt) and 0.0 < dt <= self.max_dt):
             return self._fault('bad_dt')
         ref = reference if isinstance(reference, ReferenceSample) else ReferenceSample(*reference)
         if not ref.is_finite():

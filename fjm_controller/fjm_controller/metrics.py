@@ -369,7 +369,7 @@ def table1_markdown(metrics: dict | Sequence[dict], paper: bool = True,
         rows = []
         # the paper's row only beside the paper's two steps (0-5 s, 5-10 s)
         same = n_seg == len(PAPER_TABLE1) and all(
-            abs(s['t_start'] - p['t_start']) < 1e-6 for s, p in zip(ref, PAPER_TABLE1))
+            abs(s['t_start'] - p['t_start']) < 0.05 for s, p in zip(ref, PAPER_TABLE1))
         if paper and same:
             cells = []
             for p in PAPER_TABLE1:

@@ -7,11 +7,16 @@ deserialised on the hot path. Message definitions and type hashes come from the
 rosbags typestore for Jazzy, so ``ros2 bag info/play`` and any rosbags reader
 open the result.
 
-Time stamps are the middleware's receive times (ns since the epoch), as
-``ros2 bag record`` stores them.
+Time stamps are the middleware's receive times (system clock, ns since the
+epoch), as ``ros2 bag record`` stores them — taken when the sample arrives, not
+when this process gets round to it.
 
-On SIGINT or SIGTERM (or after ``--duration``) the bag is closed — MCAP summary
-and ``metadata.yaml`` written — and the process exits 0.
+On SIGINT or SIGTERM (or after ``--duration``) the samples already queued are
+still written (until the queues stay empty for 0.1 s, at most 1 s), then the bag
+is closed — MCAP summary and ``metadata.yaml`` written — and the process exits 0.
+
+It publishes its own status on ``/diagnostics`` (1 Hz, and at the first sample
+of each topic): ``fjm_recorder``, with the message count of every topic.
 
 QoS: the contract topics are subscribed at once with a reliable, volatile
 reader and a deep queue; that matches default-QoS publishers (``ros2 topic pub``,
@@ -32,6 +37,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
+import math
 import signal
 import sys
 import time
@@ -52,6 +58,10 @@ CONTRACT_TOPICS: dict[str, str] = {
 
 #: Name of the recorder's entry in /diagnostics (the runner reads it to know the recorder is live).
 DIAGNOSTIC_NAME = 'fjm_recorder'
+
+#: On stop, keep taking queued samples until none came for DRAIN_QUIET s, at most DRAIN_MAX s.
+DRAIN_QUIET = 0.1
+DRAIN_MAX = 1.0
 
 #: Reader queue depth: 2.5 s at 400 Hz, so a slow write (chunk flush) never drops messages.
 QUEUE_DEPTH = 1000
@@ -103,6 +113,7 @@ class _Topic:
     msgtype: str | None
     connection: Any = None
     subscription: Any = None
+    callback: Any = None
     best_effort: bool = False
     count: int = 0
     warned: set = field(default_factory=set)
@@ -136,16 +147,20 @@ class BagRecorder:
             self.writer.set_custom_data(str(key), str(value))
         self.writer.open()
         self.closed = False
-        self.node = Node(node_name)
-        self.topics = {name: _Topic(name, msgtype) for name, msgtype in topics.items()}
-        for topic in self.topics.values():
-            if topic.msgtype:
-                self._subscribe(topic, best_effort=False)
-        from diagnostic_msgs.msg import DiagnosticArray
-        self._diag_pub = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._graph_timer = self.node.create_timer(0.25, self._check_graph)
-        self._diag_timer = self.node.create_timer(1.0, self.publish_diagnostics)
-        self._check_graph()
+        self.generation = 0   # bumped when a subscription is made or remade (the wait set follows)
+        self.node = None
+        try:
+            from diagnostic_msgs.msg import DiagnosticArray
+            self.node = Node(node_name)
+            self.topics = {name: _Topic(name, msgtype) for name, msgtype in topics.items()}
+            for topic in self.topics.values():
+                if topic.msgtype:
+                    self._subscribe(topic, best_effort=False)
+            self._diag_pub = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+            self._check_graph()
+        except BaseException:
+            self.close()  # an empty but readable bag rather than a broken one
+            raise
 
     # -- subscriptions -------------------------------------------------------------------------
 
@@ -181,15 +196,18 @@ class BagRecorder:
         def callback(data: bytes, info: dict, _topic=topic, _conn=conn, _write=write) -> None:
             if self.closed:
                 return
-            stamp = info.get('received_timestamp') or time.time_ns()
-            _write(_conn, stamp, data)
+            # the middleware's receive time: set as the sample arrives, however late this
+            # process gets to it on a loaded machine
+            _write(_conn, info.get('received_timestamp') or time.time_ns(), data)
             _topic.count += 1
             if _topic.count == 1:  # tell the runner promptly that this topic flows
                 self.publish_diagnostics()
 
         topic.subscription = self.node.create_subscription(
             cls, topic.name, callback, self._qos(best_effort, transient_local), raw=True)
+        topic.callback = callback
         topic.best_effort = best_effort
+        self.generation += 1
 
     def _check_graph(self) -> None:
         """Learn types of untyped topics; downgrade to best effort when such a publisher appears."""
@@ -220,6 +238,72 @@ class BagRecorder:
                 self.node.get_logger().info(f'{topic.name}: best-effort publisher seen, reader made best effort')
                 self._subscribe(topic, True)
 
+    # -- the loop ------------------------------------------------------------------------------
+
+    def spin(self, keep_going, graph_period: float = 0.25, diag_period: float = 1.0) -> None:
+        """Record until ``keep_going()`` is false.
+
+        No executor: one wait set over the subscriptions, and every ready sample taken at once
+        with its MessageInfo. That costs a fraction of the CPU of rclpy's executors per message
+        (the stack sends ~3000 messages/s on a 2-core machine shared with 400 Hz nodes), and
+        keeps the middleware's receive time, which the EventsExecutor does not pass on. Falls
+        back to the SingleThreadedExecutor where rclpy's wait set is not available.
+        """
+        try:
+            from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+            _rclpy.WaitSet
+        except (ImportError, AttributeError):
+            return self._spin_executor(keep_going, graph_period, diag_period)
+        context = self.node.context
+        next_graph = next_diag = time.monotonic()
+        generation, wait_set, subs = -1, None, []
+        while keep_going():
+            now = time.monotonic()
+            if now >= next_graph:
+                self._check_graph()
+                next_graph = now + graph_period
+            if now >= next_diag:
+                self.publish_diagnostics()
+                next_diag = now + diag_period
+            if generation != self.generation:
+                generation = self.generation
+                subs = [t for t in self.topics.values() if t.subscription is not None]
+                wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle)
+            if not subs:  # nothing to wait on yet (types still to learn from the graph)
+                time.sleep(0.05)
+                continue
+            wait_set.clear_entities()
+            for t in subs:
+                wait_set.add_subscription(t.subscription.handle)
+            # short waits: the Python signal handler runs between them
+            wait_set.wait(50_000_000)
+            ready = wait_set.get_ready_entities('subscription')
+            if not ready:
+                continue
+            for t in subs:
+                handle = t.subscription.handle
+                if handle.pointer not in ready:
+                    continue
+                while True:
+                    taken = handle.take_message(t.subscription.msg_type, True)
+                    if taken is None:
+                        break
+                    t.callback(*taken)
+
+    def _spin_executor(self, keep_going, graph_period: float, diag_period: float) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor(context=self.node.context)
+        executor.add_node(self.node)
+        timers = [self.node.create_timer(graph_period, self._check_graph),
+                  self.node.create_timer(diag_period, self.publish_diagnostics)]
+        try:
+            while keep_going():
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            for timer in timers:
+                self.node.destroy_timer(timer)
+            executor.remove_node(self.node)
+
     # -- status and shutdown -------------------------------------------------------------------
 
     def counts(self) -> dict[str, int]:
@@ -248,7 +332,8 @@ class BagRecorder:
             return
         self.closed = True
         self.writer.close()
-        self.node.destroy_node()
+        if self.node is not None:
+            self.node.destroy_node()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -307,15 +392,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         recorder = BagRecorder(output, topics, metadata)
         log = recorder.node.get_logger()
         log.info(f'recording {", ".join(topics)} into {output} (mcap)')
-        from rclpy.executors import SingleThreadedExecutor
-        executor = SingleThreadedExecutor()
-        executor.add_node(recorder.node)
-        deadline = time.monotonic() + args.duration if args.duration is not None else None
-        while stop['signal'] is None:
-            if deadline is not None and time.monotonic() >= deadline:
+        deadline = time.monotonic() + args.duration if args.duration is not None else math.inf
+        recorder.spin(lambda: stop['signal'] is None and time.monotonic() < deadline)
+        # what already arrived is kept: drain the queues until they stay empty for a moment
+        last, quiet_until, drain_end = -1, 0.0, time.monotonic() + DRAIN_MAX
+        while time.monotonic() < drain_end:
+            total = sum(recorder.counts().values())
+            if total != last:
+                last, quiet_until = total, time.monotonic() + DRAIN_QUIET
+            elif time.monotonic() >= quiet_until:
                 break
-            executor.spin_once(timeout_sec=0.05)
-        executor.remove_node(recorder.node)
+            recorder.spin(lambda end=time.monotonic() + 0.02: time.monotonic() < end)
         counts = recorder.counts()
         recorder.close()
         total = sum(counts.values())

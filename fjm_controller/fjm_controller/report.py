@@ -12,8 +12,9 @@ Which signal comes from where:
 
 ========  =====================================================================================
 x_sp      ``/fjm/reference``: a one-point message is a streamed sample (``positions`` of
-          ``link_joint``); a multi-point message is a trajectory, sampled by ``time_from_start``
-          from its header stamp (or its receipt when the stamp is zero)
+          ``link_joint``, held — extrapolated with its velocity and acceleration where given, as
+          the controller reads it); a multi-point message is a trajectory, sampled by
+          ``time_from_start`` from its header stamp (or its receipt when the stamp is zero)
 x1..x4    ``/fjm/sim/true_state`` when present; else ``/joint_states`` positions (x1 link, x3
           motor) with x2, x4 from the controller's estimates in ``/fjm/controller_state``
 u         ``/fjm/motor_voltage``
@@ -24,8 +25,10 @@ x_ref     the ``x_ref`` field of ``/fjm/controller_state`` (the shaped reference
 
 Time base: the samples of the state topic (true state, else joint states); every
 other signal is held at its last received value (zero-order hold, what a
-causal observer sees). Times are the bag's receive times, or header stamps
-where a message has them (``--time-base stamp``). ``t = 0`` is the first
+causal observer sees). Times are publication stamps where the messages carry
+them — header stamps of /joint_states and /fjm/reference; the true state takes
+the stamp of the /joint_states sample of its sim tick — else the bag's receive
+times (``--time-base receive``: receive times only). ``t = 0`` is the first
 reference message: the start of the scenario.
 """
 
@@ -92,8 +95,8 @@ class Series:
     msgs: list = field(default_factory=list)
 
 
-def read_bag(path: str | Path, topics: Sequence[str], time_base: str = 'receive') -> tuple[dict, dict]:
-    """Deserialize ``topics`` of a rosbag2 into :class:`Series` by topic.
+def read_bag(path: str | Path, topics: Sequence[str]) -> tuple[dict, dict]:
+    """Deserialize ``topics`` of a rosbag2 into :class:`Series` by topic (bag receive times).
 
     Returns
     -------
@@ -118,9 +121,6 @@ def read_bag(path: str | Path, topics: Sequence[str], time_base: str = 'receive'
         # an empty connection list would mean "every topic" to rosbags
         for conn, t_ns, raw in reader.messages(connections=wanted) if wanted else ():
             msg = reader.deserialize(raw, conn.msgtype)
-            if time_base == 'stamp':
-                s = _stamp_ns(msg)
-                t_ns = s if s > 0 else t_ns
             series[conn.topic].t.append(int(t_ns))
             series[conn.topic].msgs.append(msg)
         custom = _custom_data(path)
@@ -146,6 +146,55 @@ def _custom_data(bag: Path) -> dict[str, str]:
     return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
 
 
+def _use_stamps(series: Series) -> bool:
+    """Put ``series`` on its header stamps (publication times) where they are set and on the bag's clock.
+
+    Stamps on another clock (sim time, a far-off host) are left alone: their median distance to
+    the receive times is then more than 1 s.
+    """
+    stamps = [_stamp_ns(m) for m in series.msgs]
+    pairs = [(s, t) for s, t in zip(stamps, series.t) if s > 0]
+    if not pairs or abs(float(np.median([t - s for s, t in pairs]))) > 1e9:
+        return False
+    series.t = [s if s > 0 else t for s, t in zip(stamps, series.t)]
+    order = sorted(range(len(series.t)), key=series.t.__getitem__)
+    series.t = [series.t[i] for i in order]
+    series.msgs = [series.msgs[i] for i in order]
+    return True
+
+
+def _pair_true_state(true_state: Series, joint_states: Series, tolerance: float = 5e-3) -> bool:
+    """Give each true-state sample the stamp of the /joint_states sample the sim published with it.
+
+    The sim publishes both in one tick, so the k-th messages belong together (up to a shift of a
+    sample or two where a recording began). The pairing is taken only if the encoder angle and
+    the true angle agree within ``tolerance`` rad at every pair — a shifted pairing fails that
+    as soon as the link moves.
+    """
+    if not true_state.msgs or not joint_states.msgs:
+        return False
+    labels = multiarray_labels(true_state.msgs[-1])
+    if 'x1' not in labels:
+        return False
+    i = labels.index('x1')
+    x_true = np.array([m.data[i] if len(m.data) > i else np.nan for m in true_state.msgs])
+    x_enc = _joint_columns(joint_states)['x1']
+    best = None
+    for shift in range(-2, 3):  # true_state[k] <-> joint_states[k + shift]
+        lo, hi = max(0, -shift), min(len(x_true), len(x_enc) - shift)
+        if hi - lo < 0.9 * len(x_true):
+            continue
+        err = float(np.nanmax(np.abs(x_true[lo:hi] - x_enc[lo + shift:hi + shift])))
+        if err <= tolerance and (best is None or err < best[0]):
+            best = (err, shift, lo, hi)
+    if best is None:
+        return False
+    _, shift, lo, hi = best
+    true_state.t = [joint_states.t[k + shift] for k in range(lo, hi)]
+    true_state.msgs = true_state.msgs[lo:hi]
+    return True
+
+
 def _hold(t_src: np.ndarray, v_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     """Zero-order hold of samples ``(t_src, v_src)`` at ``t_dst``; NaN before the first sample."""
     out = np.full(t_dst.shape, np.nan)
@@ -160,7 +209,9 @@ def _hold(t_src: np.ndarray, v_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray
 def _reference_on(series: Series, t_grid_ns: np.ndarray) -> np.ndarray:
     """x_sp at the grid times from ``/fjm/reference`` messages (streamed samples or trajectories).
 
-    Each message holds until the next one. A multi-point message is sampled with
+    A one-point message (a streamed sample) holds until the next one, extrapolated with its
+    velocity and acceleration where given (``p + v tau + a tau^2/2``, as the controller does). A
+    multi-point message is sampled with
     :class:`fjm_controller.trajectories.PointTrajectory` from its header stamp (its receipt when
     the stamp is zero), as the controller does; a message it refuses gives NaN (not evaluated).
     """
@@ -170,17 +221,25 @@ def _reference_on(series: Series, t_grid_ns: np.ndarray) -> np.ndarray:
     t_msg = np.asarray(series.t, dtype=np.int64)
     idx = np.searchsorted(t_msg, t_grid_ns, side='right') - 1
     value = np.full(len(series.msgs), np.nan)
+    vel = np.zeros(len(series.msgs))
+    acc = np.zeros(len(series.msgs))
     multi = []
     for k, msg in enumerate(series.msgs):
         names = list(msg.joint_names)
         j = names.index(LINK_JOINT) if LINK_JOINT in names else 0
         if len(msg.points) == 1:
-            pos = msg.points[0].positions
-            value[k] = pos[j] if len(pos) > j else np.nan
+            pt = msg.points[0]
+            value[k] = pt.positions[j] if len(pt.positions) > j else np.nan
+            vel[k] = pt.velocities[j] if len(pt.velocities) > j else 0.0
+            acc[k] = pt.accelerations[j] if len(pt.accelerations) > j else 0.0
         elif len(msg.points) > 1:
             multi.append((k, j))
     ok = idx >= 0
-    out[ok] = value[idx[ok]]
+    # a streamed sample holds as p + v tau + a tau^2/2 until the next, as the controller reads it
+    # (a raw step has v = a = 0 and holds flat)
+    tau = np.where(ok, (t_grid_ns - t_msg[np.maximum(idx, 0)]) * 1e-9, 0.0)
+    k_ok = idx[ok]
+    out[ok] = value[k_ok] + vel[k_ok] * tau[ok] + 0.5 * acc[k_ok] * tau[ok] ** 2
     if multi:
         from fjm_controller.trajectories import PointTrajectory
     for k, j in multi:
@@ -233,7 +292,7 @@ def _first(cols: dict[str, np.ndarray], names: Sequence[str]):
     return None
 
 
-def signals_from_bag(path: str | Path, time_base: str = 'receive',
+def signals_from_bag(path: str | Path, time_base: str = 'stamp',
                      start: float | None = None, duration: float | None = None) -> tuple[dict, dict]:
     """The run's signals on one time base, as :func:`fjm_controller.plots.plot_run` takes them.
 
@@ -241,8 +300,11 @@ def signals_from_bag(path: str | Path, time_base: str = 'receive',
     ----------
     path : path
         rosbag2 directory (or its storage file).
-    time_base : {'receive', 'stamp'}
-        Receive times of the bag, or header stamps where messages have them.
+    time_base : {'stamp', 'receive'}
+        ``stamp`` (default): publication times where the messages carry them — header stamps of
+        /joint_states and /fjm/reference, and for /fjm/sim/true_state the stamp of the
+        /joint_states sample of the same sim tick — else receive times. Immune to a recorder
+        that lags on a loaded machine. ``receive``: the bag's receive times for everything.
     start : float, optional
         Start of the run, s after the first message of the bag; default: the first reference message.
     duration : float, optional
@@ -262,7 +324,14 @@ def signals_from_bag(path: str | Path, time_base: str = 'receive',
         No state topic, no voltage, or nothing left in the window.
     """
     topics = [REFERENCE, TRUE_STATE, JOINT_STATES, VOLTAGE, D_HAT, CONTROLLER_STATE]
-    series, info = read_bag(path, topics, time_base)
+    series, info = read_bag(path, topics)
+    info['time_base'] = {}
+    if time_base == 'stamp':
+        for topic in (JOINT_STATES, REFERENCE):
+            if _use_stamps(series[topic]):
+                info['time_base'][topic] = 'header stamp'
+        if info['time_base'].get(JOINT_STATES) and _pair_true_state(series[TRUE_STATE], series[JOINT_STATES]):
+            info['time_base'][TRUE_STATE] = 'stamp of the /joint_states sample of the same sim tick'
     ts_t, ts_cols = _multiarray_columns(series[TRUE_STATE])
     cs_t, cs_cols = _multiarray_columns(series[CONTROLLER_STATE])
     if len(ts_t) and 'x1' in ts_cols:
@@ -312,6 +381,33 @@ def signals_from_bag(path: str | Path, time_base: str = 'receive',
             changes.append((t_ns - t0) * 1e-9)
         prev = value
     info['reference_changes_s'] = changes
+    # the setpoint before the first step: what the controller holds until a reference arrives,
+    # the measured (quantised) link angle just before t0 — not the true angle
+    info['initial_setpoint'] = None
+    js = series[JOINT_STATES]
+    k = int(np.searchsorted(np.asarray(js.t, dtype=np.int64), t0, side='left')) - 1
+    if k >= 0:
+        info['initial_setpoint'] = float(_joint_columns(Series([js.t[k]], [js.msgs[k]]))['x1'][0])
+
+    # A bag whose first reference is not the run's first (the recorder matched the setpoint late)
+    # shows as a controller already moving to a setpoint before it.
+    info['missed_start'] = ''
+    if 'x_ref' in cs_cols and series[REFERENCE].t and start is None:
+        before = (cs_t >= t0 - 1_000_000_000) & (cs_t < t0)
+        if before.any():
+            moved = float(np.ptp(cs_cols['x_ref'][before]))
+            if moved > 1e-3:
+                info['missed_start'] = (f'the controller\'s reference moved {moved:.3g} rad in the second before the '
+                                        f'first recorded {REFERENCE} message: the bag lacks the start of the run')
+
+    # controller faults inside the run (a latched fault means 0 V: the numbers are not the law's)
+    info['controller_faults'] = []
+    if 'fault' in cs_cols:
+        tc = (cs_t - t0) * 1e-9
+        inside = (tc >= 0.0) & ((tc <= duration + 1e-9) if duration is not None else True)
+        code = np.nan_to_num(cs_cols['fault'])
+        rising = np.flatnonzero(inside & (code != 0) & (np.concatenate(([0.0], code[:-1])) == 0))
+        info['controller_faults'] = [(float(tc[i]), int(code[i])) for i in rising]
 
     t = (base - t0) * 1e-9
     keep = t >= 0.0
@@ -348,16 +444,19 @@ def _is_tracking(x_sp: np.ndarray) -> bool:
     return changes > 0.5 * (x_sp.size - 1)
 
 
-def _detected_steps(data: dict, changes: Sequence[float], duration: float | None) -> list:
+def _detected_steps(data: dict, changes: Sequence[float], duration: float | None,
+                    initial: float | None = None) -> list:
     """Raw setpoint steps of the recorded run, each starting when its reference message arrived.
 
     :func:`fjm_controller.metrics.step_segments` finds the jumps on the state samples; the jump's
     own message time (at most one sample earlier) is its start, so Ts is not short by up to a period.
+    ``initial`` is the setpoint before the first message (default: the first link angle).
     """
     from fjm_controller import metrics
     t = data['t']
     end = float(t[-1]) if duration is None else min(float(duration), float(t[-1]))
-    segs = metrics.step_segments(t, data['x_sp'], duration=end, initial=float(data['x1'][0]))
+    initial = float(data['x1'][0]) if initial is None or not math.isfinite(initial) else initial
+    segs = metrics.step_segments(t, data['x_sp'], duration=end, initial=initial)
     out = []
     for t_start, t_end, a, b in segs:
         earlier = [c for c in changes if t_start - 0.05 <= c <= t_start + 1e-9]
@@ -376,7 +475,7 @@ def _as_bool(text: Any) -> bool | None:
 
 
 def make_report(bag: str | Path, out_dir: str | Path, scenario: str | None = None,
-                tracking: bool | None = None, time_base: str = 'receive',
+                tracking: bool | None = None, time_base: str = 'stamp',
                 start: float | None = None, duration: float | None = None,
                 segments: Sequence[Sequence[float]] | None = None, title: str | None = None) -> Report:
     """Compute the Table 1 metrics of a bag and write metrics.json, metrics.md, signals.csv and figures.
@@ -404,7 +503,7 @@ def make_report(bag: str | Path, out_dir: str | Path, scenario: str | None = Non
     if tracking is None:
         tracking = _is_tracking(data['x_sp'])
     if segments is None and not tracking:
-        segments = _detected_steps(data, info['reference_changes_s'], duration)
+        segments = _detected_steps(data, info['reference_changes_s'], duration, info['initial_setpoint'])
     if segments is not None:
         # a segment that starts after the data ends has no samples to judge
         segments = [tuple(float(v) for v in seg) for seg in segments if float(seg[0]) < data['t'][-1]]
@@ -448,8 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--tracking', dest='tracking', action='store_true', default=None,
                    help='evaluate as a tracking task (case 2)')
     g.add_argument('--steps', dest='tracking', action='store_false', help='evaluate per setpoint step (case 1)')
-    p.add_argument('--time-base', choices=('receive', 'stamp'), default='receive',
-                   help='bag receive times (default) or header stamps where present')
+    p.add_argument('--time-base', choices=('stamp', 'receive'), default='stamp',
+                   help='stamp (default): publication stamps where the messages carry them, else receive '
+                        'times; receive: the bag receive times only')
     p.add_argument('--start', type=float, default=None, metavar='S',
                    help='start of the run, s after the bag starts (default: first /fjm/reference message)')
     p.add_argument('--duration', type=float, default=None, metavar='S', help='evaluate S seconds from the start')
@@ -471,6 +571,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         raise
     print(rep.markdown.rstrip())
+    if rep.info.get('missed_start'):
+        print(f'fjm-report: warning: {rep.info["missed_start"]}', file=sys.stderr)
+    for t, code in rep.info.get('controller_faults', []):
+        print(f'fjm-report: warning: the controller latched fault {code} at t = {t:.3f} s (0 V from then on)',
+              file=sys.stderr)
     print(f'fjm-report: wrote {rep.out_dir}/metrics.json, metrics.md, signals.csv and '
           f'{len(rep.figures)} figures (state from {rep.info["state_source"]})')
     return 0

@@ -5,16 +5,19 @@ What it does, in order:
 1. Prepares the environment of every child: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
    unless ``--discovery-range`` says otherwise (multi-host), ``ROS_STATIC_PEERS`` dropped
    while on loopback, and a ``ROS_DOMAIN_ID`` (the caller's, else a free one it claims).
-2. Starts the recorder (``fjm-record``, MCAP bag in ``OUT/bag``), then the plant (``sim``, or
-   ``serial_bridge`` with ``--hardware PORT``) and the controller (``synergetic``), each with
-   the YAML configs of fjm_description (``--ros-args --params-file ...``).
-3. Waits until the loop is live and the bag will hold the whole run: ``/joint_states`` flows,
-   the controller and the recorder are subscribed to ``/fjm/reference``, and the recorder
-   reports (on ``/diagnostics``) that it receives ``/joint_states``. Only then it starts the
-   setpoint node; t = 0 is its first ``/fjm/reference`` message.
-4. After ``--duration`` s it stops the recorder first (SIGINT: the bag is closed while the
-   loop still runs), then the others — SIGINT, then SIGTERM, then SIGKILL after a timeout,
-   each by the process group it created.
+2. Starts the recorder (``fjm-record``, MCAP bag in ``OUT/bag``), the controller
+   (``synergetic``), then the plant (``sim``, or ``serial_bridge`` with ``--hardware PORT``),
+   each with the YAML configs of fjm_description (``--ros-args --params-file ...``).
+3. Waits until the loop is live and the bag will hold the whole run: the controller drives
+   the motor (``/fjm/controller_state``: enabled, no fault — a fault latched by a start-up
+   stall is cleared through ``~/enable`` while the plant still rests) and the recorder reports
+   (on ``/diagnostics``) that it receives ``/joint_states`` and ``/fjm/motor_voltage``. Only
+   then it starts the setpoint node; t = 0 is its first ``/fjm/reference`` message.
+4. At t = 0 it switches the sim's disturbance on (the plant rests without it while the stack
+   comes up, so d acts on a loop with d_hat = 0, as in the paper). After ``--duration`` s it
+   stops the setpoint, the controller and the plant, then the recorder (which drains its
+   queues and closes the bag) — SIGINT, then SIGTERM, then SIGKILL after a timeout, each by
+   the process group it created.
 5. Runs the report (:mod:`fjm_controller.report`) on the bag into ``OUT/report`` and prints
    where the bag and the report are, and the Table 1 lines.
 
@@ -41,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from fjm_controller.recorder import DIAGNOSTIC_NAME
+from fjm_controller.recorder import DIAGNOSTIC_NAME, parse_topics
 
 #: Executables the runner starts: role -> (package, executable).
 EXECUTABLES = {
@@ -158,6 +161,15 @@ def find_executable(package: str, name: str) -> list[str]:
     raise RunError(f'executable {name} of package {package} not found (is the package installed?)')
 
 
+def setpoint_parameters() -> tuple:
+    """Names of the setpoint node's own parameters (empty if its module does not load here)."""
+    try:
+        from fjm_controller.setpoint_node import SETPOINT_PARAMETERS
+        return tuple(SETPOINT_PARAMETERS)
+    except Exception:  # an older or broken setpoint: pass only what every version knows
+        return ()
+
+
 def config_files() -> dict[str, Path]:
     """The YAML parameter files of fjm_description (installed share dir, else the source tree)."""
     from fjm_description.config import config_path
@@ -195,6 +207,9 @@ class Scenario:
     disturbance: float | None = None
     parameters: dict = field(default_factory=dict)
     controller: str | None = None
+    disturbance_spec: Any = None
+    initial_state: tuple | None = None
+    friction: dict | None = None
 
 
 def resolve_scenario(spec: str, duration: float | None) -> Scenario:
@@ -227,7 +242,24 @@ def resolve_scenario(spec: str, duration: float | None) -> Scenario:
     return Scenario(sc.name, spec if is_profile else 'yaml', dur, bool(tracking),
                     profile_file=None if is_profile else str(Path(sc.source).resolve()),
                     segments=segments, disturbance=disturbance, parameters=dict(sc.parameters),
-                    controller=sc.controller)
+                    controller=sc.controller, disturbance_spec=sc.disturbance_spec,
+                    initial_state=tuple(sc.initial_state), friction=sc.friction_spec)
+
+
+def sim_disturbance_parameters(spec: Any) -> dict[str, Any]:
+    """The sim's ``disturbance.*`` parameters of a :func:`fjm_sim.disturbance.from_spec` spec.
+
+    A number is a constant torque (N*m); a mapping ``{kind: step, time: 3, after: 50}`` sets its
+    kind and fields. The sim's clock starts with the sim, a little before the run's t = 0.
+    """
+    if spec is None:
+        return {}
+    if isinstance(spec, (int, float)):
+        return {'disturbance.kind': 'constant', 'disturbance.value': float(spec)}
+    spec = dict(spec)
+    out: dict[str, Any] = {'disturbance.kind': str(spec.pop('kind', 'constant'))}
+    out.update({f'disturbance.{k}': float(v) for k, v in spec.items()})
+    return out
 
 
 # -- child processes --------------------------------------------------------------------------
@@ -330,7 +362,11 @@ class Child:
 # -- readiness probe --------------------------------------------------------------------------
 
 class Probe:
-    """The runner's own rclpy node: watches the graph and the first messages, never publishes."""
+    """The runner's own rclpy node: watches the graph and a few messages, never publishes.
+
+    Subscriptions exist only while a start-up stage needs them, so the runner adds no load
+    to the machine while the loop runs.
+    """
 
     def __init__(self, env: dict):
         for key in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'):
@@ -338,35 +374,41 @@ class Probe:
         if 'ROS_STATIC_PEERS' not in env:
             os.environ.pop('ROS_STATIC_PEERS', None)
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
-        from trajectory_msgs.msg import JointTrajectory
 
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('fjm_runner', context=self.context)
-        from rclpy.executors import SingleThreadedExecutor
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._subs: dict[str, Any] = {}
+        self.last: dict[str, Any] = {}
+        self.count: dict[str, int] = {}
+        self.first_at: dict[str, float] = {}
+        self.recorder_counts: dict[str, int] = {}
+
+    def watch(self, topic: str, msg_type) -> None:
+        """Keep the newest message, the count and the first receipt time (monotonic) of ``topic``."""
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        if topic in self._subs:
+            return
         # best effort matches reliable and best-effort publishers alike
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.joint_states = 0
-        self.reference_at: float | None = None
-        self.recorder_counts: dict[str, int] = {}
-        self._subs = [
-            self.node.create_subscription(JointState, '/joint_states', self._on_joint_states, qos),
-            self.node.create_subscription(JointTrajectory, '/fjm/reference', self._on_reference, qos),
-            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, qos),
-        ]
 
-    def _on_joint_states(self, _msg) -> None:
-        self.joint_states += 1
+        def callback(msg, _topic=topic):
+            self.last[_topic] = msg
+            self.count[_topic] = self.count.get(_topic, 0) + 1
+            self.first_at.setdefault(_topic, time.monotonic())
+            if _topic == '/diagnostics':
+                self._on_diagnostics(msg)
 
-    def _on_reference(self, _msg) -> None:
-        if self.reference_at is None:
-            self.reference_at = time.monotonic()
+        self._subs[topic] = self.node.create_subscription(msg_type, topic, callback, qos)
+
+    def unwatch(self, topic: str) -> None:
+        sub = self._subs.pop(topic, None)
+        if sub is not None:
+            self.node.destroy_subscription(sub)
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
@@ -385,18 +427,61 @@ class Probe:
                 return
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
+    def publisher_node(self, topic: str) -> str | None:
+        """Fully qualified name of a node publishing ``topic`` (this probe excluded), or None."""
+        for i in self.node.get_publishers_info_by_topic(topic):
+            if i.node_name != 'fjm_runner':
+                ns = i.node_namespace.rstrip('/')
+                return f'{ns}/{i.node_name}'
+        return None
+
+    def call(self, srv_type, name: str, request, timeout: float = 5.0):
+        """Call a service; the response, or None on timeout."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                return None
+            future = client.call_async(request)
+            end = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=0.01)
+            return future.result() if future.done() else None
+        finally:
+            self.node.destroy_client(client)
+
+    def set_parameters(self, node: str, values: dict, timeout: float = 5.0) -> list[str]:
+        """Set parameters of ``node``; the reasons of those refused (empty when all were set)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        res = self.call(SetParameters, f'{node}/set_parameters', req, timeout)
+        if res is None:
+            return [f'{node}/set_parameters did not answer within {timeout:g} s']
+        return [f'{k}: {r.reason}' for k, r in zip(values, res.results) if not r.successful]
+
     def subscriber_nodes(self, topic: str) -> set[str]:
-        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+        """Nodes subscribed to ``topic``, this probe excluded."""
+        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)} - {'fjm_runner'}
 
     def close(self) -> None:
         import rclpy
-        for sub in self._subs:
-            self.node.destroy_subscription(sub)
-        self._subs = []
+        for topic in list(self._subs):
+            self.unwatch(topic)
         self.executor.remove_node(self.node)
         self.node.destroy_node()
         if self.context.ok():
             rclpy.shutdown(context=self.context)
+
+
+def controller_status(msg) -> dict[str, float]:
+    """Fields of a ``/fjm/controller_state`` message (labelled layout) by name."""
+    from fjm_controller.report import multiarray_labels
+    return dict(zip(multiarray_labels(msg), msg.data))
+
+
+#: Codes of the controller_state ``fault`` field (controller_node).
+FAULTS = {1: 'stale /joint_states', 2: 'NaN measurement', 3: 'NaN reference', 4: 'NaN output',
+          5: 'bad period', 6: 'other'}
 
 
 # -- the run ----------------------------------------------------------------------------------
@@ -436,6 +521,9 @@ class Runner:
         self.lock: Path | None = None
         self.probe: Probe | None = None
         self.interrupted: str | None = None
+        self.recorded = parse_topics(args.topics)
+        self.disturbance: dict[str, Any] = {}
+        self._reenabled = 0
 
     # building the command lines
     def _commands(self, files: dict[str, Path]) -> dict[str, list]:
@@ -460,15 +548,30 @@ class Runner:
                 [files['plant'], files['synergetic'], *extra], {'port': a.hardware})
         else:
             sim_params: dict[str, Any] = dict(s.parameters)  # plant.* overrides of the scenario
-            if disturbance is not None:
-                sim_params['disturbance'] = float(disturbance)
+            # No disturbance until t = 0 of the run: the plant rests while the stack comes up (so a
+            # controller re-enabled after a start-up hiccup finds it where it started), and at t = 0
+            # d acts on a loop with d_hat = 0, as in the paper.
+            self.disturbance = sim_disturbance_parameters(
+                float(disturbance) if disturbance is not None else s.disturbance_spec)
+            if self.disturbance:
+                sim_params.update({'disturbance.kind': 'constant', 'disturbance.value': 0.0})
+            if s.initial_state is not None:
+                sim_params['initial_state'] = [float(v) for v in s.initial_state]
+            for key, value in (s.friction or {}).items():
+                if key in ('coulomb', 'viscous'):
+                    sim_params[f'friction.{key}'] = float(value)
             cmds['sim'] = find_executable(*EXECUTABLES['sim']) + ros_args(
                 [files['plant'], files['synergetic'], *extra], sim_params)
         # the scenario's dotted overrides (e.g. synergetic.manifold) go to the controller
         cmds['controller'] = find_executable(*EXECUTABLES['controller']) + ros_args(
             [files['plant'], files['synergetic'], files['pid'], *extra],
             {**s.parameters, 'controller': a.controller})
-        sp_params: dict[str, Any] = {'profile': s.profile}
+        # the first message only once the controller and the recorder have surely discovered the
+        # new publisher, so both see the run from its first sample
+        sp_params: dict[str, Any] = {'profile': s.profile, 'start_delay': a.start_delay}
+        if 'wait_for_subscribers' in setpoint_parameters():
+            # controller, recorder and this runner's probe: the first message reaches all three
+            sp_params['wait_for_subscribers'] = 3
         if s.profile_file:
             sp_params['profile_file'] = s.profile_file
         cmds['setpoint'] = find_executable(*EXECUTABLES['setpoint']) + ros_args(
@@ -505,7 +608,7 @@ class Runner:
         child.start(env)
         # live list for a supervisor that must clean up if this runner is killed outright
         (self.out / 'pids.json').write_text(json.dumps({c.name: c.pid for c in self.children.values()}) + '\n')
-        self._say(f'started {role} (pid {child.pid}): {" ".join(argv[:1])}')
+        self._say(f'started {role} (pid {child.pid}): {Path(argv[0]).name}')
 
     def _say(self, text: str) -> None:
         if not self.args.quiet:
@@ -524,19 +627,10 @@ class Runner:
         try:
             cmds = self._commands(config_files())
             self.probe = Probe(env)
-            plant = 'bridge' if a.hardware else 'sim'
-            self._start('recorder', cmds['recorder'], env)
-            self._start(plant, cmds[plant], env)
-            self._start('controller', cmds['controller'], env)
-            timeout = a.startup_timeout
-            self._wait('/joint_states from the ' + plant, lambda: self.probe.joint_states > 0, timeout)
-            self._wait('the controller and the recorder to subscribe to /fjm/reference',
-                       self._reference_subscribed, timeout)
-            self._wait('the recorder to receive /joint_states',
-                       lambda: self.probe.recorder_counts.get('/joint_states', 0) > 0, timeout)
-            self._start('setpoint', cmds['setpoint'], env)
-            self._wait('the first /fjm/reference message', lambda: self.probe.reference_at is not None, timeout)
-            t0 = self.probe.reference_at
+            self._start_stack(cmds, env)
+            t0 = self.probe.first_at['/fjm/reference']
+            self.probe.unwatch('/fjm/reference')
+            self.probe.unwatch('/diagnostics')
             self._say(f'running {s.duration:g} s')
             # a little past the end so the last samples of the window are in the bag
             end = t0 + s.duration + a.tail
@@ -567,25 +661,121 @@ class Runner:
             'crashed': result.crashed, 'errors': result.errors}, indent=2, default=str) + '\n')
         return result
 
-    def _reference_subscribed(self) -> bool:
-        subs = self.probe.subscriber_nodes('/fjm/reference') - {'fjm_runner'}
-        return 'fjm_recorder' in subs and len(subs - {'fjm_recorder'}) >= 1
+    def _start_stack(self, cmds: dict, env: dict) -> None:
+        """Start the nodes in an order that lets the bag hold the whole run and the loop close at once.
+
+        The recorder first; the controller before the plant, so it drives the motor from the
+        plant's first sample (the sim applies its disturbance from its start); the setpoint
+        last, once the controller holds the link and the recorder receives the loop's topics.
+        """
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from trajectory_msgs.msg import JointTrajectory
+
+        a, probe, timeout = self.args, self.probe, self.args.startup_timeout
+        plant = 'bridge' if a.hardware else 'sim'
+        probe.watch('/diagnostics', DiagnosticArray)
+        self._start('recorder', cmds['recorder'], env)
+        typed = [t for t, typ in self.recorded.items() if typ] or ['/diagnostics']
+        self._wait('the recorder to subscribe', lambda: 'fjm_recorder' in probe.subscriber_nodes(typed[0]), timeout)
+        self._start('controller', cmds['controller'], env)
+        self._wait('the controller to subscribe to /joint_states and /fjm/reference',
+                   lambda: bool(probe.subscriber_nodes('/joint_states') - {'fjm_recorder'})
+                   and bool(probe.subscriber_nodes('/fjm/reference') - {'fjm_recorder'}), timeout)
+        probe.watch('/joint_states', JointState)
+        probe.watch('/fjm/controller_state', Float64MultiArray)
+        if self.disturbance:
+            probe.watch('/fjm/sim/true_state', Float64MultiArray)  # the sim's clock, for d(t)
+        self._start(plant, cmds[plant], env)
+        self._wait(f'/joint_states from the {plant}', lambda: probe.count.get('/joint_states', 0) > 0, timeout)
+        probe.unwatch('/joint_states')
+        self._wait('the controller to close the loop (controller_state enabled)',
+                   self._controller_enabled, timeout)
+        loop_topics = [t for t in ('/joint_states', '/fjm/motor_voltage') if t in self.recorded]
+        self._wait(f'the recorder to receive {" and ".join(loop_topics) or "its topics"}',
+                   lambda: all(probe.recorder_counts.get(t, 0) > 0 for t in loop_topics)
+                   and bool(probe.recorder_counts), timeout)
+        probe.watch('/fjm/reference', JointTrajectory)
+        self._start('setpoint', cmds['setpoint'], env)
+        # the setpoint's start-up (imports) may starve the loop for a moment: re-enable the
+        # controller while the plant still rests, before the first message
+        self._wait('the first /fjm/reference message',
+                   lambda: self._controller_enabled() and probe.count.get('/fjm/reference', 0) > 0, timeout)
+        if self.disturbance:
+            self._apply_disturbance()
+        probe.unwatch('/fjm/controller_state')
+        probe.unwatch('/fjm/sim/true_state')
+        status = controller_status(probe.last['/fjm/controller_state'])
+        if int(status.get('fault', 0) or 0) or not status.get('enabled', 1):
+            raise RunError(f'the controller stopped driving the motor as the run began: '
+                           f'{FAULTS.get(int(status.get("fault", 0) or 0), "disabled")}; '
+                           f'see {self.children["controller"].log_path}')
+
+    def _controller_enabled(self) -> bool:
+        """True once the controller drives the motor, with the plant streaming steadily.
+
+        A controller that latched a fault while the stack came up (a start-up stall of this
+        2-core machine can starve it of /joint_states for a few periods) is re-enabled through
+        its ``~/enable`` service: before t = 0 the plant rests without disturbance, so that is
+        safe. Gives up after a few attempts.
+        """
+        from std_srvs.srv import SetBool
+        msg = self.probe.last.get('/fjm/controller_state')
+        if msg is None:
+            return False
+        st = controller_status(msg)
+        fault = int(st.get('fault', 0) or 0)
+        if not fault and st.get('enabled', 1):
+            return True
+        if not fault:
+            return False  # not yet autostarted
+        if self._reenabled >= 5:
+            raise RunError(f'the controller keeps faulting before the run: {FAULTS.get(fault, fault)}; '
+                           f'see {self.children["controller"].log_path}')
+        node = self.probe.publisher_node('/fjm/motor_voltage') or '/synergetic'
+        self.probe.spin_for(0.3)  # let the plant's stream settle first
+        res = self.probe.call(SetBool, f'{node}/enable', SetBool.Request(data=True))
+        self._reenabled += 1
+        self._say(f'controller fault before the run ({FAULTS.get(fault, fault)}); re-enabled: '
+                  f'{res.message if res is not None else "no answer"}')
+        self.probe.last.pop('/fjm/controller_state', None)
+        return False
+
+    def _apply_disturbance(self) -> None:
+        """Switch the sim's disturbance on at t = 0 (time-dependent ones shifted to the run's clock)."""
+        values = dict(self.disturbance)
+        ts = self.probe.last.get('/fjm/sim/true_state')
+        t_sim = controller_status(ts).get('t', 0.0) if ts is not None else 0.0
+        if values.get('disturbance.kind') == 'step':
+            values['disturbance.time'] = values.get('disturbance.time', 0.0) + t_sim
+        elif values.get('disturbance.kind') == 'sinusoid':
+            values['disturbance.phase'] = values.get('disturbance.phase', 0.0) \
+                - values.get('disturbance.omega', 1.0) * t_sim
+        node = self.probe.publisher_node('/fjm/sim/true_state') or '/sim'
+        refused = self.probe.set_parameters(node, values)
+        if refused:
+            raise RunError(f'the sim refused the disturbance: {"; ".join(refused)}')
 
     def _stop_all(self) -> None:
+        """Setpoint, controller and plant first, then the recorder, so the bag holds their last words.
+
+        The report cuts the bag to the run's window; the recorder drains its queues before it
+        closes the bag.
+        """
         timeout = self.args.stop_timeout
-        rec = self.children.get('recorder')
-        if rec is not None:  # first, so the bag is closed while the loop still runs
-            rec.stop(timeout)
-        others = [c for name, c in self.children.items() if name != 'recorder']
-        for c in reversed(others):  # setpoint, controller, plant
+        nodes = [c for name, c in self.children.items() if name != 'recorder']
+        for c in reversed(nodes):  # setpoint, plant, controller: all at once
             c.send(signal.SIGINT)
-        for c in reversed(others):
+        for c in reversed(nodes):
             c.wait(timeout)
+        rec = self.children.get('recorder')
+        if rec is not None:
+            rec.stop(timeout)
         for c in self.children.values():
-            rc = c.returncode
             if c.crashed():
                 self._say(f'{c.name} (pid {c.pid}) {"crashed" if not c.stopping else "did not stop cleanly"}: '
-                          f'exit {rc}{"; " + "; ".join(c.notes) if c.notes else ""}; log {c.log_path}')
+                          f'exit {c.returncode}{"; " + "; ".join(c.notes) if c.notes else ""}; log {c.log_path}')
 
     def _report(self, result: RunResult) -> None:
         from fjm_controller.report import make_report
@@ -599,6 +789,11 @@ class Runner:
             return
         result.metrics = rep.metrics
         result.markdown = rep.markdown
+        if rep.info.get('missed_start'):
+            result.errors.append(rep.info['missed_start'])
+        for t, code in rep.info.get('controller_faults', []):
+            result.errors.append(f'the controller latched a fault at t = {t:.3f} s of the run '
+                                 f'({FAULTS.get(code, code)}; 0 V from then on): the numbers are not the law\'s')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -630,6 +825,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='time allowed for each start-up stage')
     p.add_argument('--stop-timeout', type=float, default=5.0, metavar='S',
                    help='time a node has to exit after SIGINT before SIGTERM/SIGKILL')
+    p.add_argument('--start-delay', type=float, default=3.5, metavar='S',
+                   help='the setpoint node waits this long before its first message (DDS discovery)')
     p.add_argument('--tail', type=float, default=0.3, metavar='S',
                    help='recording past the end of the run, s')
     p.add_argument('--no-report', action='store_true', help='record only')

@@ -33,7 +33,7 @@ def generate_launch_description():
         DeclareLaunchArgument('profile_file', default_value='',
                               description='YAML profile for profile:=yaml'),
         DeclareLaunchArgument('disturbance', default_value='50.0',
-                              description='constant disturbance torque of the sim, N*m'),
+                              description='constant disturbance torque of the sim from its start, N*m'),
         DeclareLaunchArgument('record', default_value='false',
                               description='also record every contract topic with fjm-record (MCAP)'),
         DeclareLaunchArgument('bag', default_value='fjm_bag',
@@ -43,7 +43,8 @@ def generate_launch_description():
     sim = Node(
         package='fjm_sim', executable='sim', output='screen',
         parameters=[plant, synergetic,
-                    {'disturbance': ParameterValue(LaunchConfiguration('disturbance'), value_type=float)}])
+                    {'disturbance.kind': 'constant',
+                     'disturbance.value': ParameterValue(LaunchConfiguration('disturbance'), value_type=float)}])
     controller = Node(
         package='fjm_controller', executable='synergetic', output='screen',
         parameters=[plant, synergetic, pid, {'controller': LaunchConfiguration('controller')}])

@@ -19,26 +19,35 @@ to the plain modules. The API is kept stable for every node:
 * :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
   an executor and SIGINT/SIGTERM handling so a stopped node exits 0.
 
+Importing this module sets ``OPENBLAS_NUM_THREADS=1`` unless already set: a node imports
+it before numpy, and OpenBLAS worker threads busy-wait after every small matrix product --
+the controller's 4x4 observer took 55-95 % of a core at 400 Hz with them, 15 % without
+(measured). Import it before anything that imports numpy.
+
 Units are SI (REP-103): rad, rad/s, V, N*m, s.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import signal
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
-from fjm_description.config import RANGES, ConfigError, Range, check_message, default_parameters
+# before numpy is loaded (the message packages import it); see the module docstring
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from fjm_description.config import RANGES, ConfigError, Range, check_message, default_parameters  # noqa: E402
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
 
 # --- the /joint_states contract -------------------------------------------------------------
 
@@ -420,6 +429,28 @@ def _text(v: Any) -> str:
 
 # --- executor and clean stop ----------------------------------------------------------------
 
+def set_realtime_priority(priority: int) -> str:
+    """Put every thread of this process (executor and DDS threads) in SCHED_FIFO at ``priority``.
+
+    As ros2_control's controller manager does: a control loop at 400 Hz must not wait behind
+    other processes on a loaded machine. 0 leaves the scheduling alone. Without the
+    privilege (``CAP_SYS_NICE`` / rtprio limit) nothing changes. Returns what happened, for
+    the log. Call it after the node and its executor exist, so their threads are included.
+    """
+    if priority <= 0:
+        return 'normal scheduling (realtime_priority 0)'
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f'SCHED_FIFO {priority} not available ({exc}); normal scheduling'
+    return f'SCHED_FIFO priority {priority} on {len(tids)} threads'
+
+
 def make_executor(kind: str = 'events', context=None):
     """An executor: ``'events'`` (rclpy.experimental.EventsExecutor, the default: about half the
     CPU and a tighter timer than the polling executor) or ``'single'`` (SingleThreadedExecutor)."""
@@ -469,5 +500,5 @@ __all__ = [
     'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
     'PUBLISHER_QOS', 'LATEST_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
-    'attach_parameter_validation', 'Diagnostics', 'make_executor', 'StopSignal', 'spin_until_stopped',
+    'attach_parameter_validation', 'Diagnostics', 'make_executor', 'set_realtime_priority', 'StopSignal', 'spin_until_stopped',
 ]

@@ -45,7 +45,7 @@ import time
 from fjm_description.config import ConfigError, Range, plant_from_parameters
 from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec, StopSignal,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
-                                        labelled_array, make_executor, spin_until_stopped,
+                                        labelled_array, make_executor, set_realtime_priority, spin_until_stopped,
                                         unknown_overrides)
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
@@ -61,8 +61,12 @@ from std_msgs.msg import Float64
 #: Fields of /fjm/sim/true_state, in order.
 TRUE_STATE_FIELDS = ('t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd')
 
-_NONNEG = Range(0.0, math.inf)
-_ANY = Range(-math.inf, math.inf)
+_NONNEG = Range(0.0, 1e6)
+_ANY = Range(-1e4, 1e4)   # finite: an infinite torque or frequency is a typo
+
+#: Longest delay of a timer callback (s) whose due samples are all still published, late;
+#: samples further behind are skipped (a machine that stalls for 100 ms is common in VMs).
+MAX_CATCHUP = 0.25
 
 
 def _state_check(value) -> str:
@@ -84,16 +88,21 @@ SIM_PARAMETERS = {
     'disturbance.before': ParamSpec(0.0, _ANY, 'step: d before the step, N*m'),
     'disturbance.after': ParamSpec(0.0, _ANY, 'step: d from the step on, N*m'),
     'disturbance.amplitude': ParamSpec(0.0, _ANY, 'sinusoid: amplitude, N*m'),
-    'disturbance.omega': ParamSpec(1.0, _ANY, 'sinusoid: angular frequency, rad/s'),
+    'disturbance.omega': ParamSpec(1.0, Range(-1e4, 1e4), 'sinusoid: angular frequency, rad/s'),
     'disturbance.phase': ParamSpec(0.0, _ANY, 'sinusoid: phase, rad'),
     'disturbance.offset': ParamSpec(0.0, _ANY, 'sinusoid: offset, N*m'),
     'friction.coulomb': ParamSpec(0.0, _NONNEG, 'motor Coulomb friction, N*m'),
     'friction.viscous': ParamSpec(0.0, _NONNEG, 'motor viscous friction, N*m*s/rad'),
     'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], None,
                                'initial [x1, x2, x3, x4], rad, rad/s, rad, rad/s', _state_check, read_only=True),
+    'wait_for_command': ParamSpec(True, None, 'hold the initial state (sim time 0) until the first '
+                                  '/fjm/motor_voltage, so a disturbance cannot act before a controller runs',
+                                  read_only=True),
     'publish_true_state': ParamSpec(True, None, 'publish /fjm/sim/true_state (for evaluation)'),
     'velocity_window': ParamSpec(8, Range(1, 1000), 'samples of the /joint_states velocity difference'),
     'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
+    'realtime_priority': ParamSpec(50, Range(0, 99), 'SCHED_FIFO priority of the node (0: normal scheduling; '
+                                   'refused quietly without the privilege)', read_only=True),
 }
 
 PLANT_NAMES = ('plant.m', 'plant.k', 'plant.J', 'plant.I', 'plant.g', 'plant.l', 'plant.N', 'plant.u_max',
@@ -133,7 +142,11 @@ class SimNode(Node):
         self.timeouts = 0
         self._timed_out = True
         self.ticks = 0
-        self.overruns = 0
+        self.missed = 0
+        self.stalls = 0
+        self._max_late = 0          # worst wake-up delay behind the due sample since the last report, ns
+        self._t_int = None          # the plant is integrated up to this monotonic time, ns
+        self._started = not self.params['wait_for_command']
 
         self._js = joint_state_msg(self.get_clock().now().to_msg(), 0.0, 0.0, 0.0, 0.0)
         self._js_pub = self.create_publisher(JointState, '/joint_states', PUBLISHER_QOS)
@@ -185,7 +198,11 @@ class SimNode(Node):
     def _start_timer(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        self._last_ns = time.monotonic_ns()
+        self._period_ns = int(round(self.period * 1e9))
+        now = time.monotonic_ns()
+        if self._t_int is None:
+            self._t_int = now
+        self._next_due = now + self._period_ns
         self._timer = self.create_timer(self.period, self._tick, clock=self._steady)
 
     # -- input ------------------------------------------------------------------------------
@@ -225,29 +242,61 @@ class SimNode(Node):
         if self._changed:
             self._apply_changes()
         now = time.monotonic_ns()
-        t0 = self._last_ns
-        self._last_ns = now
-        if now - t0 > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
-            self.overruns += 1
-            t0 = now - int(self.period * 1e9)
-        pending, self._pending = self._pending, []
-        for t_rx, u in pending:
-            t_rx = min(max(t_rx, t0), now)
-            self._advance(t0, t_rx)
-            t0 = t_rx
+        period_ns = self._period_ns
+        due = self._next_due
+        if now - due > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
+            self.stalls += 1
+            self._t_int = due = now
+            self._pending = [(max(t, now), u) for t, u in self._pending]
+        # every sample that is due is published, each with the state at its own time: a late
+        # wake-up (a loaded machine) delays samples but drops none, up to MAX_CATCHUP
+        late = now - due
+        if late > self._max_late:
+            self._max_late = late
+        behind = now - int(MAX_CATCHUP * 1e9)
+        if due < behind:   # too far behind: skip the oldest samples
+            missed = (behind - due) // period_ns + 1
+            self.missed += missed
+            due += missed * period_ns
+        while due <= now + period_ns // 2:
+            self._integrate_to(due)
+            self._publish(due, now)
+            due += period_ns
+        self._next_due = due
+
+    def _integrate_to(self, t: int) -> None:
+        """Advance the plant to monotonic time ``t`` (ns), applying each command from its receipt."""
+        t0 = self._t_int
+        pending = self._pending
+        if not self._started:
+            if not pending or pending[0][0] > t:
+                self._t_int = t      # held at the initial state until the first command
+                return
+            self._started = True     # sim time 0 = the first command
+            t0 = pending[0][0]
+        while pending and pending[0][0] <= t:
+            t_rx, u = pending.pop(0)
+            if t_rx > t0:
+                self._advance(t0, t_rx)
+                t0 = t_rx
             self._u_cmd, self._t_cmd = u, t_rx
             self._timed_out = False
-        self._advance(t0, now)
-        self.ticks += 1
+        self._advance(t0, t)
+        self._t_int = max(t, t0)
 
+    def _publish(self, due: int, now: int) -> None:
+        self.ticks += 1
         plant = self.plant
         x = plant.x
         t = plant.t
         y1 = self.link_enc.measure(x[0])
         y3 = self.motor_enc.measure(x[2])
-        self._js_pub.publish(joint_state_msg(self.get_clock().now().to_msg(), y1, y3,
-                                             self.link_vel.update(y1, t), self.motor_vel.update(y3, t),
-                                             self._js))
+        # stamp = when the sample was due (the state it holds), on the node clock
+        stamp_ns = self.get_clock().now().nanoseconds - (now - due)
+        st = self._js.header.stamp
+        st.sec, st.nanosec = divmod(stamp_ns, 1_000_000_000)
+        self._js_pub.publish(joint_state_msg(st, y1, y3, self.link_vel.update(y1, t),
+                                             self.motor_vel.update(y3, t), self._js))
         if self.params['publish_true_state']:
             d = self._true.data
             d[0] = t
@@ -258,7 +307,9 @@ class SimNode(Node):
 
     def _fill_diagnostics(self, diag: Diagnostics) -> None:
         if self.commands == 0:
-            diag.level, diag.message = diag.WARN, 'waiting for /fjm/motor_voltage; applying 0 V'
+            diag.level, diag.message = diag.WARN, ('waiting for /fjm/motor_voltage; ' +
+                                                   ('holding the initial state' if not self._started
+                                                    else 'applying 0 V'))
         elif self._timed_out:
             diag.level, diag.message = diag.WARN, (f'no /fjm/motor_voltage for {self.params["command_timeout"]:g} s; '
                                                    'applying 0 V')
@@ -268,8 +319,10 @@ class SimNode(Node):
             diag.level, diag.message = diag.OK, 'running'
         diag.values.update(commands_received=self.commands, bad_commands=self.bad_commands,
                            command_timeouts=self.timeouts, applied_voltage=self.plant.applied_voltage,
-                           ticks=self.ticks, sim_time=self.plant.t, stalls=self.overruns,
+                           samples=self.ticks, missed_samples=self.missed, stalls=self.stalls, sim_time=self.plant.t,
+                           max_wakeup_delay=self._max_late * 1e-9,
                            link_angle=self.plant.x[0], disturbance=self.plant.disturbance_at(self.plant.t))
+        self._max_late = 0
 
 
 def main(args=None) -> int:
@@ -281,6 +334,7 @@ def main(args=None) -> int:
         node = SimNode()
         executor = make_executor(node.params['executor'])
         executor.add_node(node)
+        node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
         spin_until_stopped(executor, stop)
         return 0
     except ConfigError as exc:

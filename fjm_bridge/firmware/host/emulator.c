@@ -24,6 +24,7 @@
 #include <fcntl.h>
 #include <math.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -50,10 +51,12 @@ typedef struct {
     double drop_tx, corrupt_tx, drop_rx, corrupt_rx;
     const char *link_path;
     const char *tx_log_path;
+    const char *rx_log_path;
     int plant_rd, plant_wr; /* -1: pattern */
     unsigned boot_ms;
     unsigned long long seed;
     uint32_t t0_us;
+    int rt_priority;
     fjm_fw_config_t cfg;
 } opts_t;
 
@@ -83,6 +86,8 @@ static txframe_t g_txq[TXQ];
 static unsigned g_txq_head, g_txq_len;
 static int64_t g_line_free_ns;
 static FILE *g_txlog;
+static FILE *g_rxlog;
+static fjm_decoder_t g_rxlog_dec;
 
 static int64_t g_epoch_ns;   /* MCU time origin: restarts at every reset */
 static int64_t g_stall_until_ns;
@@ -413,6 +418,13 @@ static void rx_bytes(int64_t now)
             if (O.drop_rx > 0 && urand() < O.drop_rx) continue;
             if (O.corrupt_rx > 0 && urand() < O.corrupt_rx) b ^= (uint8_t)(1u + (unsigned)(urand() * 255.0));
             fjm_fw_rx_byte(&FW, b);
+            if (g_rxlog) { /* what the firmware is about to see, decoded on the side */
+                fjm_msg_t m;
+                if (fjm_decoder_push(&g_rxlog_dec, b, &m) == 1 && m.type == FJM_MSG_COMMAND) {
+                    fprintf(g_rxlog, "%u %u %d %u %lld\n", mcu_us(now), m.u.command.seq, m.u.command.u_mv,
+                            m.u.command.flags, (long long)real_ns());
+                }
+            }
         }
     }
     if (mcu_running(now)) {
@@ -426,6 +438,7 @@ static void rx_bytes(int64_t now)
 static void print_stats(void)
 {
     if (g_txlog) fflush(g_txlog);
+    if (g_rxlog) fflush(g_rxlog);
     event("STATS boot_counter=%u rx_frames=%u rx_errors=%u cmd_seq_gaps=%u cmd_missed=%u watchdog_trips=%u "
           "tx_frames=%u tx_dropped=%u tx_lost=%lu tx_bytes=%lu rx_bytes=%lu tx_corrupted=%lu tx_dropped_bytes=%lu "
           "ticks=%u out_mv=%d out_enable=%d connected=%d",
@@ -501,7 +514,9 @@ static void usage(void)
             "  --corrupt-tx P --corrupt-rx P --drop-tx P --drop-rx P\n"
             "  --delay-ms D       extra latency of every frame to the host\n"
             "  --tx-log FILE      log every STATE sent: boot seq t_us link motor u_mv flags write_realtime_ns corrupted lost\n"
+            "  --rx-log FILE      log every valid COMMAND the firmware receives: t_us seq u_mv flags realtime_ns\n"
             "  --seed N           fault injection seed\n"
+            "  --realtime-priority N   SCHED_FIFO priority (0 = normal; quietly normal without the privilege)\n"
             "stdin commands: reset [boot_s] | stall S | disconnect S | corrupt P | corrupt_tx P | corrupt_rx P |\n"
             "                drop P | drop_tx P | drop_rx P | delay MS | fault 0|1 | stats | quit\n");
 }
@@ -556,7 +571,9 @@ int main(int argc, char **argv)
         else if (OPT("--drop-rx")) O.drop_rx = atof(v);
         else if (OPT("--delay-ms")) O.delay_ms = atof(v);
         else if (OPT("--tx-log")) O.tx_log_path = v;
+        else if (OPT("--rx-log")) O.rx_log_path = v;
         else if (OPT("--seed")) O.seed = strtoull(v, NULL, 10);
+        else if (OPT("--realtime-priority")) O.rt_priority = atoi(v);
         else { usage(); return strcmp(a, "--help") == 0 ? 0 : 2; }
 #undef OPT
     }
@@ -570,12 +587,26 @@ int main(int argc, char **argv)
 #ifdef __linux__
     prctl(PR_SET_PDEATHSIG, SIGTERM);
 #endif
+    if (O.rt_priority > 0) {
+        /* an MCU is hard real-time: do not wait behind the nodes (they run at SCHED_FIFO 50 too) */
+        struct sched_param sp;
+        memset(&sp, 0, sizeof sp);
+        sp.sched_priority = O.rt_priority;
+        if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0) {
+            fprintf(stderr, "fjm_emulator: SCHED_FIFO %d not available, normal scheduling\n", O.rt_priority);
+        }
+    }
     signal(SIGTERM, on_signal);
     signal(SIGINT, on_signal);
     signal(SIGPIPE, SIG_IGN);
     if (O.tx_log_path) {
         g_txlog = fopen(O.tx_log_path, "w");
         if (!g_txlog) { perror("fjm_emulator: --tx-log"); return 1; }
+    }
+    if (O.rx_log_path) {
+        g_rxlog = fopen(O.rx_log_path, "w");
+        if (!g_rxlog) { perror("fjm_emulator: --rx-log"); return 1; }
+        fjm_decoder_init(&g_rxlog_dec);
     }
     HAL.read_link_counts = hal_link;
     HAL.read_motor_counts = hal_motor;
@@ -610,8 +641,10 @@ int main(int argc, char **argv)
         if (now >= next_tick) {
             do_tick(now);
             next_tick += period_ns;
-            if (now - next_tick > 2 * period_ns) {
-                next_tick = now + period_ns; /* fell behind: skip ticks, do not burst */
+            /* A late tick is caught up (the MCU's timer does not drift); more than
+             * 50 ms behind (the host was suspended), the missed ticks are skipped. */
+            if (now - next_tick > 50000000LL) {
+                next_tick = now + period_ns;
             }
         }
         flush_tx(now);
@@ -662,8 +695,10 @@ int main(int argc, char **argv)
         }
     }
     print_stats();
-    hal_output(NULL, 0, 0);
+    g_out_mv = 0; /* output off; the plant process may be gone already, do not ask it */
+    g_out_enable = 0;
     if (g_txlog) fclose(g_txlog);
+    if (g_rxlog) fclose(g_rxlog);
     pty_close();
     return 0;
 }

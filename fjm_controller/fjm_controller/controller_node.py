@@ -1,0 +1,567 @@
+"""``synergetic``: the adaptive finite-time synergetic controller as a ROS 2 node (rclpy).
+
+A wall-clock timer with period ``control_period`` (2.5 ms) calls
+:meth:`fjm_controller.loop.ControlLoop.step` -- estimator, reference shaper and
+law, the code every offline run uses -- with the newest ``/joint_states``
+sample and the measured period. The node only wires ROS to it.
+
+Topics
+------
+subscribes ``/joint_states`` (sensor_msgs/JointState; keep-last 1, best effort: the newest sample wins)
+    positions of ``link_joint`` and ``motor_joint`` (rad), found by name.
+subscribes ``/fjm/reference`` (trajectory_msgs/JointTrajectory, joint_names must hold ``link_joint``)
+    **One point**: a streamed sample. positions, and velocities / accelerations where
+    given (else 0), held and extrapolated to each tick as ``p + v tau + a tau^2/2``
+    (``tau`` since receipt), so a stream is continuous between messages.
+    **Several points**: a trajectory, sampled by ``time_from_start`` from
+    ``header.stamp`` (zero stamp = on receipt) with
+    :class:`fjm_controller.trajectories.PointTrajectory`; the last point is held after it.
+    Before any reference arrives the controller holds the link angle measured at enable.
+publishes ``/fjm/motor_voltage`` (std_msgs/Float64): u in V, clamped to +-``plant.u_max``;
+    0 V while waiting, disabled or after a fault.
+publishes ``/fjm/disturbance_estimate`` (std_msgs/Float64): d_hat in N*m.
+publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick. The
+    layout's ``dim[0].label`` lists the fields, comma-separated, in this order:
+
+    ==============  ==========  ====================================================
+    field           unit        meaning
+    ==============  ==========  ====================================================
+    psi1            --          first macro-variable, eq. (10)
+    psi2            --          second macro-variable
+    psi3            --          last manifold psi3 = x2 - K (x1 - x_sp)
+    error           rad         x1_hat - x_ref (tracking error of the estimate)
+    x1_hat          rad         estimated link angle
+    x2_hat          rad/s       estimated link velocity
+    x3_hat          rad         estimated motor-side angle
+    x4_hat          rad/s       estimated motor-side velocity
+    u_unsat         V           law output before saturation
+    saturated       0/1         1 when \\|u_unsat\\| > u_max
+    period          s           measured period of this tick (= the dt given to the law,
+                                except after a held tick: then the law gets the time
+                                since its previous step)
+    x_ref           rad         shaped reference the law used
+    x_ref_dot       rad/s       its velocity
+    phi1            --          phi1 of eq. (17)
+    phi2            rad         phi2 of eq. (18)
+    d_hat           N*m         disturbance estimate
+    enabled         0/1         1 when the law drives the motor
+    fault           code        0 none, 1 stale /joint_states, 2 NaN measurement,
+                                3 NaN reference, 4 NaN output, 5 bad period, 6 other
+    sample_stamp    s           header stamp of the /joint_states sample used (ROS time)
+    sample_age      s           time from that sample's receipt to this tick
+    ==============  ==========  ====================================================
+
+publishes ``/diagnostics`` at 1 Hz: OK running, WARN waiting / disabled, ERROR after a fault,
+    with counters (samples, NaN samples, stale events, late ticks, references, ...).
+
+Services
+--------
+``~/enable`` (std_srvs/SetBool): true clears a fault and restarts the loop at the measured
+    angles (refused without a fresh sample); false outputs 0 V.
+``~/reset`` (std_srvs/Trigger): d_hat = 0 and the estimator restarts at the measured angles.
+
+Faults
+------
+No fresh ``/joint_states`` for ``stale_timeout`` s (default 5 periods), a NaN sample, or a
+fault reported by the loop: 0 V from that tick on, latched until ``~/enable`` true, ERROR on
+``/diagnostics``. Before the first sample: 0 V and WARN "waiting".
+
+Parameters
+----------
+Everything of ``fjm_description/config/{plant,synergetic,pid}.yaml`` (same names), plus
+``controller`` (synergetic | synergetic-nonadaptive | pid), ``stale_timeout`` (s),
+``autostart`` (enable at the first valid sample), ``phase_lock`` / ``phase_offset`` (s; see
+below), ``executor`` (events | single, read-only). A change at runtime is validated in the
+parameter callback and applied at the start of the next tick; a new ``control_period``
+restarts the timer.
+
+Phase lock: the latency from a sample to the voltage is the sample's age at the tick plus
+the tick itself. A free-running timer sees samples of any age in [0, period). With
+``phase_lock`` the timer is re-started once, ``phase_offset`` after a sample arrives,
+whenever the median age of the last samples leaves [offset/2, offset + 0.5 ms]; the
+timer stays a plain periodic wall-clock timer between re-phasings (at most one per second).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import time
+
+from fjm_description.config import (ConfigError, Range, default_parameters, pid_from_parameters,
+                                    plant_from_parameters, synergetic_from_parameters)
+from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS,
+                                        RELIABLE_INPUT_QOS, Diagnostics, ParamSpec, StopSignal,
+                                        attach_parameter_validation, declare_parameters, labelled_array,
+                                        make_executor, set_realtime_priority, spin_until_stopped, unknown_overrides)
+from fjm_controller.loop import CONTROLLERS, ControlLoop
+from fjm_controller.trajectories import PointTrajectory, ReferenceSample
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+#: Fields of /fjm/controller_state, in order (see the module docstring).
+STATE_FIELDS = ('psi1', 'psi2', 'psi3', 'error', 'x1_hat', 'x2_hat', 'x3_hat', 'x4_hat', 'u_unsat',
+                'saturated', 'period', 'x_ref', 'x_ref_dot', 'phi1', 'phi2', 'd_hat', 'enabled', 'fault',
+                'sample_stamp', 'sample_age')
+
+#: Fault reasons and their code in the ``fault`` field.
+FAULT_CODES = {'': 0, 'stale_joint_states': 1, 'nan_measurement': 2, 'nan_reference': 3,
+               'nan_output': 4, 'bad_dt': 5}
+OTHER_FAULT = 6
+
+CONTROLLER_PARAMETERS = {
+    'controller': ParamSpec('synergetic', Range(choices=CONTROLLERS),
+                            'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12) or pid'),
+    'stale_timeout': ParamSpec(0.0125, Range(0.0, 10.0, low_open=True),
+                               'fault when no /joint_states sample came for this long, s'),
+    'autostart': ParamSpec(True, None, 'enable at the first valid /joint_states sample'),
+    'phase_lock': ParamSpec(True, None, 'start the timer phase_offset after a sample arrives'),
+    'phase_offset': ParamSpec(0.00025, Range(0.0, 0.1), 'tick this long after a sample arrives, s'),
+    'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
+    'realtime_priority': ParamSpec(50, Range(0, 99), 'SCHED_FIFO priority of the node (0: normal scheduling; '
+                                   'refused quietly without the privilege)', read_only=True),
+}
+
+_NS = 1e-9
+
+
+def _extra_check(p) -> str:
+    if p.name == 'estimator.kind' and p.value == 'exact':
+        return "estimator.kind = 'exact' needs the true state, which the node does not get; " \
+               "allowed here: 'kalman', 'levant', 'difference'"
+    return ''
+
+
+def _time_s(t) -> float:
+    return t.sec + t.nanosec * _NS
+
+
+class SynergeticNode(Node):
+    """The controller; see the module docstring for the ROS interface."""
+
+    def __init__(self):
+        super().__init__('synergetic')
+        names = tuple(default_parameters()) + tuple(CONTROLLER_PARAMETERS)
+        self.params = declare_parameters(self, names, specs=CONTROLLER_PARAMETERS)
+        msg = _extra_check(self.get_parameter('estimator.kind'))
+        if msg:
+            raise ConfigError(msg)
+        for name in unknown_overrides(self):
+            self.get_logger().warn(f'ignoring parameter {name!r}: the controller has no such parameter')
+        p = self.params
+        self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
+                                controller=p['controller'], pid=pid_from_parameters(p))
+        self._changed = False
+        attach_parameter_validation(self, CONTROLLER_PARAMETERS, on_change=self._on_change,
+                                    extra_check=_extra_check)
+
+        # newest sample: angles (rad), header stamp (s), receipt (monotonic ns)
+        self._y1 = self._y3 = math.nan
+        self._stamp = 0.0
+        self._rx_ns = None
+        self._rx_used = None        # receipt time of the sample the last tick used
+        self._slept_ns = 0          # time this node itself stalled since the newest sample, ns
+        self._index = None          # (names, link index, motor index) of the last message layout
+        # reference: mode None (hold the enable position) | 'stream' | 'trajectory'
+        self._ref_mode = None
+        self._hold = ReferenceSample(0.0)
+        self._stream = (0.0, 0.0, 0.0, 0)
+        self._traj = None
+        self._traj_t0 = 0
+        # state
+        self.enabled = False
+        self.fault = ''
+        self._autostarted = False
+        # counters for /diagnostics
+        self.samples = self.nan_samples = self.bad_samples = 0
+        self.stale_events = self.faults = self.ticks = self.late_ticks = 0
+        self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
+        self.held_ticks = 0
+        self._stepped = False
+        self._last_step_ns = 0
+        self._period_max = 0.0
+        self._last_u = 0.0
+        # phase lock
+        self._ages = []
+        self._rephase_wanted = False
+        self._last_rephase = 0
+
+        self._u_msg = Float64()
+        self._d_msg = Float64()
+        self._state = labelled_array(STATE_FIELDS)
+        self._u_pub = self.create_publisher(Float64, '/fjm/motor_voltage', PUBLISHER_QOS)
+        self._d_pub = self.create_publisher(Float64, '/fjm/disturbance_estimate', PUBLISHER_QOS)
+        self._state_pub = self.create_publisher(type(self._state), '/fjm/controller_state', PUBLISHER_QOS)
+        self.create_subscription(JointState, '/joint_states', self._on_joint_state, LATEST_QOS)
+        self.create_subscription(JointTrajectory, '/fjm/reference', self._on_reference, RELIABLE_INPUT_QOS)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.diagnostics = Diagnostics(self, hardware_id='controller', update=self._fill_diagnostics)
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        self._oneshot = None
+        self._start_timer()
+
+    # -- timer ------------------------------------------------------------------------------
+    def _start_timer(self) -> None:
+        self.period = self.params['control_period']
+        self._period_ns = int(round(self.period * 1e9))
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        if self._oneshot is not None:
+            self.destroy_timer(self._oneshot)
+        self._last_tick_ns = time.monotonic_ns()
+        self._timer = self.create_timer(self.period, self._tick, clock=self._steady)
+        # re-phasing: a one-shot timer, started phase_offset before the tick is wanted
+        self._oneshot = self.create_timer(max(self.params['phase_offset'], 1e-6), self._on_oneshot,
+                                          clock=self._steady, autostart=False)
+
+    def _on_oneshot(self) -> None:
+        self._oneshot.cancel()
+        self._timer.reset()         # periodic again, from now
+        self._tick()
+
+    def _rephase(self) -> None:
+        """Called on a sample's arrival: the next tick comes phase_offset from now."""
+        self._rephase_wanted = False
+        self._last_rephase = time.monotonic_ns()
+        self.rephases += 1
+        self._timer.cancel()
+        self._oneshot.reset()
+
+    def _track_phase(self, age_ns: int, now: int) -> None:
+        ages = self._ages
+        ages.append(age_ns)
+        if len(ages) < 32:
+            return
+        med = statistics.median(ages) * _NS
+        ages.clear()
+        off = self.params['phase_offset']
+        if (med > off + 0.00035 or med < 0.5 * off) and now - self._last_rephase > 1_000_000_000:
+            self._rephase_wanted = True
+
+    # -- parameters -------------------------------------------------------------------------
+    def _on_change(self, params) -> None:
+        for prm in params:
+            self.params[prm.name] = prm.value
+        self._changed = True        # applied at the start of the next tick
+
+    def _apply_changes(self) -> None:
+        self._changed = False
+        p = self.params
+        try:
+            plant = plant_from_parameters(p)
+            gains = synergetic_from_parameters(p)
+            pid = pid_from_parameters(p)
+            loop = self.loop
+            if p['controller'] != loop.controller:
+                loop.set_controller(p['controller'])
+            loop.set_gains(gains, plant if plant != loop.plant else None)
+            loop.set_pid(pid)
+        except (ConfigError, ValueError) as exc:   # validated already; keep the old law
+            self.get_logger().error(f'parameter change not applied: {exc}')
+        if p['control_period'] != self.period or \
+                abs(self._oneshot.timer_period_ns * _NS - max(p['phase_offset'], 1e-6)) > 1e-9:
+            self._start_timer()
+
+    # -- inputs -----------------------------------------------------------------------------
+    def _on_joint_state(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
+        names = msg.name
+        idx = self._index
+        if idx is None or idx[0] != names:
+            try:
+                idx = self._index = (list(names), names.index(LINK_JOINT), names.index(MOTOR_JOINT))
+            except ValueError:
+                self.bad_samples += 1
+                self.get_logger().warn(f'/joint_states without {LINK_JOINT} and {MOTOR_JOINT}: {list(names)}',
+                                       throttle_duration_sec=5.0)
+                self._index = None
+                return
+        pos = msg.position
+        if len(pos) <= max(idx[1], idx[2]):
+            self.bad_samples += 1
+            return
+        self._y1 = pos[idx[1]]
+        self._y3 = pos[idx[2]]
+        self._stamp = _time_s(msg.header.stamp)
+        self._rx_ns = now
+        self._slept_ns = 0
+        self.samples += 1
+        if not (math.isfinite(self._y1) and math.isfinite(self._y3)):
+            self.nan_samples += 1
+        if self._rephase_wanted and self.params['phase_lock']:
+            self._rephase()
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            j = list(msg.joint_names).index(LINK_JOINT)
+        except ValueError:
+            return self._reject(f'joint_names {list(msg.joint_names)} has no {LINK_JOINT}')
+        pts = msg.points
+        if not pts:
+            return self._reject('no points')
+        now = time.monotonic_ns()
+        try:
+            if len(pts) == 1:
+                pt = pts[0]
+                p = float(pt.positions[j])
+                v = float(pt.velocities[j]) if len(pt.velocities) > j else 0.0
+                a = float(pt.accelerations[j]) if len(pt.accelerations) > j else 0.0
+                if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(a)):
+                    return self._reject('non-finite point')
+                self._stream = (p, v, a, now)
+                self._ref_mode = 'stream'
+            else:
+                times = [d.time_from_start.sec + d.time_from_start.nanosec * _NS for d in pts]
+                pos = [pt.positions[j] for pt in pts]
+                vel = [pt.velocities[j] for pt in pts] if all(len(pt.velocities) > j for pt in pts) else None
+                acc = [pt.accelerations[j] for pt in pts] \
+                    if vel is not None and all(len(pt.accelerations) > j for pt in pts) else None
+                traj = PointTrajectory(times, pos, vel, acc)
+                stamp = msg.header.stamp
+                if stamp.sec == 0 and stamp.nanosec == 0:
+                    t0 = now
+                else:  # header.stamp in ROS time -> the monotonic clock of the ticks
+                    t0 = now - (self.get_clock().now().nanoseconds - (stamp.sec * 1_000_000_000 + stamp.nanosec))
+                self._traj, self._traj_t0 = traj, t0
+                self._ref_mode = 'trajectory'
+        except (IndexError, ValueError, TypeError) as exc:
+            return self._reject(str(exc))
+        self.references += 1
+
+    def _reject(self, why: str) -> None:
+        self.references_rejected += 1
+        self.get_logger().warn(f'/fjm/reference ignored: {why}', throttle_duration_sec=5.0)
+
+    def _reference(self, now: int) -> ReferenceSample:
+        mode = self._ref_mode
+        if mode == 'stream':
+            p, v, a, t_rx = self._stream
+            tau = (now - t_rx) * _NS
+            return ReferenceSample(p + v * tau + 0.5 * a * tau * tau, v + a * tau, a)
+        if mode == 'trajectory':
+            return self._traj.sample((now - self._traj_t0) * _NS)
+        return self._hold
+
+    # -- services ---------------------------------------------------------------------------
+    def _fresh(self, now: int) -> bool:
+        return self._rx_ns is not None and (now - self._rx_ns) * _NS <= self.params['stale_timeout'] \
+            and math.isfinite(self._y1) and math.isfinite(self._y3)
+
+    def _enable(self) -> None:
+        self._last_step_ns = self._last_tick_ns      # the first step's dt: since the last tick
+        self._stepped = False
+        self.loop.reset(self._y1, self._y3)
+        self._hold = ReferenceSample(self._y1)
+        self.enabled = True
+        self.fault = ''
+
+    def _on_enable(self, request, response):
+        if not request.data:
+            self.enabled = False
+            response.success, response.message = True, 'disabled: output 0 V'
+            return response
+        if not self._fresh(time.monotonic_ns()):
+            response.success = False
+            response.message = ('not enabled: no fresh valid /joint_states sample '
+                                f'(stale_timeout {self.params["stale_timeout"]:g} s)')
+            return response
+        was = self.fault
+        self._enable()
+        response.success = True
+        response.message = f'enabled at link angle {self._y1:.6g} rad' + (f' (cleared fault {was})' if was else '')
+        return response
+
+    def _on_reset(self, request, response):
+        self.loop.reset_adaptation()
+        if self._fresh(time.monotonic_ns()):
+            self.loop.reset(self._y1, self._y3)
+            response.success, response.message = True, f'd_hat = 0; estimator restarted at {self._y1:.6g} rad'
+        else:
+            response.success, response.message = True, 'd_hat = 0; no fresh sample, estimator kept'
+        return response
+
+    # -- the tick ---------------------------------------------------------------------------
+    def _latch(self, reason: str, now: int, dt: float) -> None:
+        if not self.fault:
+            self.faults += 1
+            if reason == 'stale_joint_states':
+                self.stale_events += 1
+            # once per fault, not per tick: the log says what the counters cannot
+            age = (now - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
+            self.get_logger().error(f'fault {reason}: output 0 V until ~/enable true (last sample '
+                                    f'{age * 1e3:.1f} ms ago, tick {dt * 1e3:.1f} ms after the previous one)')
+        self.fault = reason
+        self.enabled = False
+
+    def _tick(self) -> None:
+        now = time.monotonic_ns()
+        self._prev_tick_ns = self._last_tick_ns
+        dt = (now - self._last_tick_ns) * _NS
+        self._last_tick_ns = now
+        if self._changed:
+            self._apply_changes()
+        self.ticks += 1
+        if dt > 1.5 * self.period:
+            self.late_ticks += 1
+        if dt > self._period_max:
+            self._period_max = dt
+        rx = self._rx_ns
+        new_sample = rx is not None and rx != self._rx_used
+        if new_sample:
+            self._rx_used = rx
+            self._track_phase(now - rx, now)
+
+        stale_timeout = self.params['stale_timeout']
+        if dt > 2.0 * self.period:
+            # this node itself did not run for a while (a loaded or stalled machine): samples
+            # may still be queued behind this tick, so the time it slept does not count
+            # against the publisher
+            self._slept_ns += now - self._prev_tick_ns - self._period_ns
+        if self.enabled:
+            if (now - rx - self._slept_ns) * _NS > stale_timeout:
+                self._latch('stale_joint_states', now, dt)
+            elif not (math.isfinite(self._y1) and math.isfinite(self._y3)):
+                self._latch('nan_measurement', now, dt)
+        elif (self.params['autostart'] and not self._autostarted and not self.fault
+              and self._fresh(now)):
+            self._autostarted = True
+            self._enable()
+            self._last_step_ns = self._prev_tick_ns
+
+        if not self.enabled:
+            self._publish_idle(dt, now)
+            return
+        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped:
+            # this node stalled since the newest sample arrived, and that sample is now old:
+            # the fresh one is queued behind this tick. Feeding the old angles as the state
+            # "now" upsets the estimator, so the output is held and the law runs at the next
+            # tick with a fresh sample, over the whole time since its previous step.
+            self.held_ticks += 1
+            self._u_pub.publish(self._u_msg)
+            self._state.data[10] = dt
+            self._state_pub.publish(self._state)
+            return
+        self._stepped = True
+        dt_step = (now - self._last_step_ns) * _NS
+        self._last_step_ns = now
+        out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step)
+        if out.fault:
+            self._latch(out.fault, now, dt)
+            self._publish_idle(dt, now)
+            return
+        self._last_u = out.u
+        if out.saturated:
+            self.saturated_ticks += 1
+        self._u_msg.data = out.u
+        self._u_pub.publish(self._u_msg)
+        self._d_msg.data = out.d_hat
+        self._d_pub.publish(self._d_msg)
+        d = self._state.data
+        x = out.x_hat
+        ref = out.reference
+        d[0] = out.psi1
+        d[1] = out.psi2
+        d[2] = out.psi3
+        d[3] = out.error
+        d[4], d[5], d[6], d[7] = x
+        d[8] = out.u_unsat
+        d[9] = 1.0 if out.saturated else 0.0
+        d[10] = dt
+        d[11] = ref[0]
+        d[12] = ref[1]
+        d[13] = out.phi1
+        d[14] = out.phi2
+        d[15] = out.d_hat
+        d[16] = 1.0
+        d[17] = 0.0
+        d[18] = self._stamp
+        d[19] = (now - rx) * _NS
+        self._state_pub.publish(self._state)
+
+    def _publish_idle(self, dt: float, now: int) -> None:
+        """0 V, and a state message that says why (enabled 0, fault code)."""
+        self._last_u = 0.0
+        self._u_msg.data = 0.0
+        self._u_pub.publish(self._u_msg)
+        self._d_msg.data = self.loop.d_hat
+        self._d_pub.publish(self._d_msg)
+        d = self._state.data
+        for i in range(len(d)):
+            d[i] = 0.0
+        d[10] = dt
+        d[15] = self.loop.d_hat
+        d[17] = float(FAULT_CODES.get(self.fault, OTHER_FAULT)) if self.fault else 0.0
+        if self._rx_ns is not None:
+            d[18] = self._stamp
+            d[19] = (now - self._rx_ns) * _NS
+        self._state_pub.publish(self._state)
+
+    def publish_zero(self) -> None:
+        """Send 0 V once (on shutdown, so the motor does not wait for the sim's timeout)."""
+        self._u_msg.data = 0.0
+        self._u_pub.publish(self._u_msg)
+
+    def _fill_diagnostics(self, diag: Diagnostics) -> None:
+        if self.fault:
+            diag.level = diag.ERROR
+            diag.message = f'fault: {self.fault}; output 0 V until ~/enable true'
+        elif self._rx_ns is None:
+            diag.level, diag.message = diag.WARN, 'waiting for /joint_states; output 0 V'
+        elif not self.enabled:
+            diag.level = diag.WARN
+            diag.message = ('disabled; output 0 V (call ~/enable)' if self._autostarted or not self.params['autostart']
+                            else 'waiting for a valid /joint_states sample; output 0 V')
+        else:
+            diag.level, diag.message = diag.OK, 'running'
+        age = (time.monotonic_ns() - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
+        diag.values.update(
+            controller=self.loop.controller, enabled=self.enabled, fault=self.fault or 'none',
+            samples=self.samples, nan_samples=self.nan_samples, bad_samples=self.bad_samples,
+            sample_age=age, stale_events=self.stale_events, faults=self.faults, ticks=self.ticks,
+            late_ticks=self.late_ticks, held_ticks=self.held_ticks, max_period=self._period_max,
+            rephases=self.rephases,
+            references=self.references, references_rejected=self.references_rejected,
+            saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat)
+        self._period_max = 0.0
+
+
+def main(args=None) -> int:
+    """Run the controller until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
+    node = None
+    try:
+        node = SynergeticNode()
+        executor = make_executor(node.params['executor'])
+        executor.add_node(node)
+        node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
+        spin_until_stopped(executor, stop)
+        return 0
+    except ConfigError as exc:
+        print(f'synergetic: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if node is not None:
+            try:
+                node.publish_zero()
+            except Exception:   # context already gone
+                pass
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

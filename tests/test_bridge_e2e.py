@@ -1,0 +1,166 @@
+"""End to end on the hardware path: emulator (firmware C sources + Python plant) <-pty-> serial_bridge
+<-DDS-> synergetic, run by ``fjm-run --hardware PORT`` exactly as the sim stack is run by ``fjm-run``.
+
+0 -> pi/2 with d = 50 N*m over 3 s, judged with the floors of the sim stack's end-to-end test
+(tests/test_e2e_runner.py): Ts <= 0.75 s, overshoot <= 1.5 %, |e_ss| <= 2.36 mrad. A second run
+corrupts 1e-3 of the bytes in both directions: the loop must still settle, and no /joint_states
+value may be one the MCU did not send.
+
+Two deviations from the sim stack's run, both measured and explained in fjm_bridge/README.md:
+* the controller's ``stale_timeout`` is 50 ms instead of 12.5 ms: this machine (a VM) freezes
+  for 10-100 ms about twice a second, and a freeze shorter than the stale timeout but longer
+  than the age it leaves the last sample with latches the controller's stale fault;
+* a run whose move (the first second) was hit by such a freeze of the whole machine (a
+  controller period > 20 ms in the bag) and missed the floors is run once more; the failure
+  message says so. Without a freeze the floors must hold the first time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip('rclpy')
+from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from fjm_bridge.testing import EmulatorProcess  # noqa: E402
+from fjm_description.config import load_plant_config  # noqa: E402
+from fjm_sim.encoder import Encoder  # noqa: E402
+
+RUN = Path(sys.executable).parent / 'fjm-run'
+DURATION = 3.0
+D = 50.0
+COUNT = 2 * math.pi / 4000
+TS_MAX = 1.5 * 0.50
+PO_MAX = 1.5 * 1.0
+ESS_MAX = 1.5 * COUNT
+FREEZE = 0.020          # s: a controller period this long is a freeze of the machine
+PLANT = load_plant_config()
+LINK = Encoder.from_config(PLANT.link_encoder)
+MOTOR = Encoder.from_config(PLANT.motor_encoder)
+
+
+def _run(workdir: Path, emu_args) -> dict:
+    """One fjm-run against a fresh emulator; returns metrics, bag messages, emulator logs."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    extra = workdir / 'controller.yaml'
+    extra.write_text('synergetic:\n  ros__parameters:\n    stale_timeout: 0.05\n')
+    out = workdir / 'run'
+    with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args)) as emu:
+        cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
+               '--params-file', str(extra), '--out', str(out)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        try:
+            stdout, _ = proc.communicate(timeout=150)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGINT)
+            try:
+                stdout, _ = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                stdout, _ = proc.communicate()
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        emu.flush_logs()
+        tx = emu.tx_states()
+        stats = emu.stats()
+    res = {'rc': proc.returncode, 'stdout': stdout, 'tx': tx, 'emu': stats, 'out': out}
+    metrics = out / 'report' / 'metrics.json'
+    res['seg'] = json.loads(metrics.read_text())['segments'][0] if metrics.is_file() else None
+    msgs: dict = {}
+    if (out / 'bag' / 'metadata.yaml').is_file():
+        with AnyReader([out / 'bag'], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            for conn, t, raw in reader.messages():
+                if conn.topic in ('/joint_states', '/fjm/controller_state', '/fjm/reference'):
+                    msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
+    res['msgs'] = msgs
+    res['freeze'] = _longest_controller_period(msgs)
+    return res
+
+
+def _longest_controller_period(msgs) -> float:
+    """Longest controller tick period in the first second of the move (s): a freeze of the machine."""
+    cs, ref = msgs.get('/fjm/controller_state'), msgs.get('/fjm/reference')
+    if not cs or not ref:
+        return 0.0
+    t0 = ref[0][0]
+    fields = cs[0][1].layout.dim[0].label.split(',')
+    k = fields.index('period')
+    return max((m.data[k] for t, m in cs if t0 <= t <= t0 + 1.0), default=0.0)
+
+
+def _within_floors(seg) -> bool:
+    return (seg is not None and seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX
+            and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
+
+
+def _judged_run(tmp_path, name, emu_args, ok=_within_floors):
+    first = _run(tmp_path / f'{name}-1', emu_args)
+    if ok(first['seg']) or first['freeze'] < FREEZE or first['rc'] != 0:
+        return first, None
+    return _run(tmp_path / f'{name}-2', emu_args), first
+
+
+def _explain(res, first=None) -> str:
+    text = (f"segment {res['seg']}; longest controller period in the move {res['freeze'] * 1e3:.0f} ms; "
+            f"emulator {res['emu']}\n{res['stdout'][-1500:]}")
+    if first is not None:
+        text = (f"second run (the first was hit by a {first['freeze'] * 1e3:.0f} ms freeze and missed: "
+                f"{first['seg']})\n" + text)
+    return text
+
+
+@pytest.fixture(scope='module')
+def clean(tmp_path_factory):
+    return _judged_run(tmp_path_factory.mktemp('e2e-bridge'), 'clean', [])
+
+
+def test_hardware_path_reaches_the_setpoint_within_the_sim_floors(clean):
+    res, first = clean
+    assert res['rc'] == 0, _explain(res, first)
+    seg = res['seg']
+    assert seg is not None, _explain(res, first)
+    assert seg['from'] == pytest.approx(0.0, abs=1e-9) and seg['to'] == pytest.approx(math.pi / 2)
+    assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, _explain(res, first)
+    assert seg['overshoot_pct'] <= PO_MAX, _explain(res, first)
+    assert abs(seg['steady_state_error_rad']) <= ESS_MAX, _explain(res, first)
+
+
+def test_hardware_path_loses_nothing_between_the_mcu_and_the_controller(clean):
+    res, _ = clean
+    t0 = res['msgs']['/fjm/reference'][0][0]
+    t1 = t0 + DURATION
+    sent = sum(1 for x in res['tx'] if t0 <= x['write_ns'] * 1e-9 < t1 and not x['lost'])
+    got = sum(1 for t, _ in res['msgs']['/joint_states'] if t0 <= t < t1)
+    # the MCU's rate (400 Hz) is what the machine lets the emulator keep; every frame of it arrives
+    assert sent > 0.8 * 400 * DURATION, f'the emulator sent {sent} frames in {DURATION} s'
+    assert got >= 0.97 * sent, f'{got} /joint_states recorded for {sent} STATE frames sent'
+    assert res['emu']['rx_frames'] > 0.8 * 400 * DURATION   # and the controller's commands reached the MCU
+    assert res['emu']['cmd_seq_gaps'] == 0
+
+
+def _settles(seg) -> bool:
+    return (seg is not None and seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX
+            and abs(seg['steady_state_error_rad']) <= ESS_MAX)
+
+
+def test_at_1e3_byte_corruption_the_loop_settles_and_no_wrong_value_is_published(tmp_path):
+    res, first = _judged_run(tmp_path, 'corrupt', ['--corrupt', '0.001', '--seed', '3'], ok=_settles)
+    assert res['rc'] == 0, _explain(res, first)
+    sent = {(LINK.angle(x['link']), MOTOR.angle(x['motor'])) for x in res['tx']}
+    js = [m for _, m in res['msgs']['/joint_states']]
+    wrong = [(m.position[0], m.position[1]) for m in js if (m.position[0], m.position[1]) not in sent]
+    assert len(js) > 1000 and wrong == [], f'{len(wrong)} of {len(js)} published values were never sent'
+    assert sum(x['corrupted'] for x in res['tx']) > 20, 'the corruption did not happen'
+    assert _settles(res['seg']), _explain(res, first)

@@ -1,0 +1,87 @@
+"""Parameters of the running controller: a bad value is refused with the reason, a good one acts.
+
+The sim and the controller run as processes; the probe sets parameters through the
+controller's rcl_interfaces/SetParameters service, as ``ros2 param set`` does.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from nodeproc import CONFIG, Probe, procs  # noqa: E402,F401
+from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+
+FILES = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
+
+
+@pytest.fixture
+def stack(procs):
+    """sim (d = 50 N*m, so holding the link needs about -1.7 V) + controller, and a probe."""
+    procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
+    ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
+    with Probe('param_probe') as probe:
+        u = probe.subscribe('/fjm/motor_voltage', Float64)
+        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        yield probe, u, state, ctl
+
+
+def _fields(rec):
+    return rec.last().layout.dim[0].label.split(',')
+
+
+def test_bad_values_are_refused_with_the_reason_and_the_old_value_stays(stack):
+    probe, u, state, ctl = stack
+    bad = {
+        'synergetic.beta': 1.0,            # open interval (0.5, 1): the callback refuses it
+        'plant.u_max': 0.0,                # (0, 48]
+        'control_period': 1.0,             # [1e-4, 0.1]: rclpy's descriptor range refuses it
+        'synergetic.manifold': 'spiral',   # string choice
+        'synergetic.k1': float('nan'),
+        'estimator.kind': 'exact',         # needs the true state, which a node has not
+        'controller': 'lqr',
+    }
+    before = probe.get_parameters('synergetic', list(bad))
+    results = probe.set_parameters('synergetic', bad)
+    for (name, value), res in zip(bad.items(), results):
+        assert not res.successful, f'{name} = {value!r} was accepted'
+        assert name in res.reason, f'reason for {name} does not name it: {res.reason!r}'
+    reasons = dict(zip(bad, (r.reason for r in results)))
+    assert '(0.5, 1)' in reasons['synergetic.beta']
+    assert '(0, 48]' in reasons['plant.u_max']
+    assert '0.1' in reasons['control_period'] and '0.0001' in reasons['control_period']
+    assert 'printed' in reasons['synergetic.manifold'] and 'tracking' in reasons['synergetic.manifold']
+    assert 'synergetic-nonadaptive' in reasons['controller']
+    assert probe.get_parameters('synergetic', list(bad)) == before
+    # and the controller still runs with the old values
+    n = len(u)
+    assert probe.wait_for(lambda: len(u) > n + 100, timeout=5)
+    assert ctl.alive()
+
+
+def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
+    probe, u, state, ctl = stack
+    f = _fields(state)
+    i_sat, i_unsat, i_en = f.index('saturated'), f.index('u_unsat'), f.index('enabled')
+    time.sleep(0.5)
+    held = [m.data for m in u.messages()[-200:]]
+    # holding against 50 N*m needs about -50/30 V: more than the 1 V limit set below
+    assert sum(held) / len(held) < -1.2, f'mean u {sum(held) / len(held):.2f} V'
+
+    res = probe.set_parameters('synergetic', {'plant.u_max': 1})   # an integer, as `ros2 param set` sends it
+    t_set = time.monotonic()
+    assert res[0].successful, res[0].reason
+    assert probe.get_parameters('synergetic', ['plant.u_max']) == {'plant.u_max': 1.0}
+    time.sleep(0.5)
+    after = [m.data for _, t, m in u.snapshot() if t > t_set + 0.02]
+    assert len(after) > 100
+    assert max(abs(v) for v in after) <= 1.0 + 1e-12
+    assert min(after) == pytest.approx(-1.0), 'the law asks for more than 1 V, so u sits at the new limit'
+    st = [m.data for _, t, m in state.snapshot() if t > t_set + 0.02]
+    assert all(s[i_en] == 1.0 for s in st)
+    assert sum(s[i_sat] for s in st) > 0.5 * len(st)
+    assert min(s[i_unsat] for s in st) < -1.0

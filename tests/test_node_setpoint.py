@@ -1,0 +1,67 @@
+"""The setpoint node: what it publishes on /fjm/reference is the profile it was asked for."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from nodeproc import Probe, procs  # noqa: E402,F401
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_paper_cosine_is_streamed_with_its_derivatives(procs):
+    with Probe('sp_probe') as probe:
+        ref = probe.subscribe('/fjm/reference', JointTrajectory)
+        procs.start('setpoint', params={'profile': 'paper-cosine', 'rate': 100.0})
+        procs.wait_for(lambda: len(ref) > 0, 30, 'the first /fjm/reference message')
+        time.sleep(1.5)
+        items = ref.snapshot()
+    msgs = [m for _, _, m in items]
+    assert all(list(m.joint_names) == ['link_joint'] and len(m.points) == 1 for m in msgs)
+    span = items[-1][1] - items[0][1]
+    assert len(msgs) / span == pytest.approx(100.0, rel=0.3)
+    t0 = _stamp(msgs[0])
+    first = msgs[0].points[0]
+    assert first.positions[0] == pytest.approx(1.0, abs=1e-4)     # cos 0: t = 0 at the first message
+    for m in msgs:
+        t = _stamp(m) - t0
+        p = m.points[0]
+        # x_sp = cos t, its velocity -sin t and acceleration -cos t; the stamp dates the sample
+        assert p.positions[0] == pytest.approx(math.cos(t), abs=1e-6)
+        assert p.velocities[0] == pytest.approx(-math.sin(t), abs=1e-6)
+        assert p.accelerations[0] == pytest.approx(-math.cos(t), abs=1e-6)
+
+
+def test_a_yaml_list_of_points_is_sent_as_one_trajectory(procs, tmp_path):
+    f = tmp_path / 'points.yaml'
+    f.write_text('points:\n'
+                 '  - {t: 0.0, position: 0.0}\n'
+                 '  - {t: 0.75, position: pi/4}\n'
+                 '  - {t: 2.0, position: -0.25}\n')
+    with Probe('sp_probe') as probe:
+        ref = probe.subscribe('/fjm/reference', JointTrajectory)
+        procs.start('setpoint', params={'profile': 'yaml', 'profile_file': str(f)})
+        procs.wait_for(lambda: len(ref) > 0, 30, 'the trajectory')
+        time.sleep(0.3)
+        msgs = ref.messages()
+    assert len(msgs) == 1, 'a trajectory is sent once'
+    pts = msgs[0].points
+    assert [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in pts] == pytest.approx([0, 0.75, 2.0])
+    assert [p.positions[0] for p in pts] == pytest.approx([0.0, math.pi / 4, -0.25])
+    assert all(len(p.velocities) == 0 for p in pts)
+
+
+def test_a_bad_profile_file_stops_the_node_with_the_reason(procs, tmp_path):
+    f = tmp_path / 'bad.yaml'
+    f.write_text('profile: steps\nsteps: [[0, 0.1], [-1, 0.2]]\n')
+    node = procs.start('setpoint', params={'profile': 'yaml', 'profile_file': str(f)})
+    assert node.proc.wait(timeout=30) == 2
+    assert 'steps[1][0]' in node.log() and 'must be >= 0' in node.log()

@@ -1,0 +1,132 @@
+"""Swap: the controller closes the loop unchanged when /joint_states comes from another publisher.
+
+This is the seam the hardware bridge uses. Here the test itself is the plant: its probe
+node integrates fjm_sim.plant.Plant in real time with the latest /fjm/motor_voltage and
+publishes encoder JointStates at 400 Hz; no sim node runs.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from fjm_description.config import load_plant_config  # noqa: E402
+from fjm_description.ros_common import joint_state_msg  # noqa: E402
+from fjm_sim.encoder import Encoder  # noqa: E402
+from fjm_sim.plant import Plant  # noqa: E402
+from nodeproc import CONFIG, Probe, procs  # noqa: E402,F401
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+
+class ProbePlant:
+    """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz."""
+
+    def __init__(self, probe: Probe, rate: float = 400.0):
+        cfg = load_plant_config()
+        self.plant = Plant(cfg, substeps=10)
+        self.link = Encoder.from_config(cfg.link_encoder)
+        self.motor = Encoder.from_config(cfg.motor_encoder)
+        self.u = 0.0
+        self.voltages = 0
+        self.lock = threading.Lock()
+        self.history: list[tuple[float, float]] = []     # (monotonic s, true link angle rad)
+        self._pub = probe.publisher('/joint_states', JointState)
+        probe.node.create_subscription(Float64, '/fjm/motor_voltage', self._on_u, 10)
+        self._msg = None
+        self._clock = probe.node.get_clock()
+        self._last = time.monotonic()
+        self.timer = probe.timer(1.0 / rate, self._tick)
+
+    def _on_u(self, msg: Float64) -> None:
+        self.u = msg.data
+        self.voltages += 1
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        dt, self._last = now - self._last, now
+        with self.lock:
+            x = self.plant.step(self.u, min(dt, 0.05))
+            self.history.append((now, x[0]))
+        self._msg = joint_state_msg(self._clock.now().to_msg(), self.link.measure(x[0]),
+                                    self.motor.measure(x[2]), 0.0, 0.0, self._msg)
+        self._pub.publish(self._msg)
+
+
+def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
+    from std_msgs.msg import Float64MultiArray
+    target = 0.3  # rad
+    # stale_timeout: this shared VM stalls now and then for tens of ms; the test is about the seam
+    ctl = procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
+                      params={'stale_timeout': 0.25})
+    with Probe('swap_probe') as probe:
+        plant = ProbePlant(probe)
+        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+                       "the controller to answer the probe's /joint_states")
+        pt = JointTrajectoryPoint(positions=[target])
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
+        t_sent = time.monotonic()
+        time.sleep(3.0)
+        with plant.lock:
+            hist = list(plant.history)
+        assert ctl.alive()
+        rows = _state(state, t_sent)
+    end = hist[-1][0]
+    last = [x for t, x in hist if t > end - 0.5]
+    assert len(last) > 50
+    assert not any(math.isnan(x) for _, x in hist)
+    # the link reached the setpoint and stays there (the shaper plans a 0.5 s move)
+    worst = max(rows, key=lambda r: r[1]['period'])
+    sat = [t - t_sent for t, r in rows if r['saturated']]
+    why = (f'link at {last[-1]:.4f} rad, setpoint {target} rad; longest tick period '
+           f'{worst[1]["period"] * 1e3:.1f} ms at {worst[0] - t_sent:.3f} s, first saturation at '
+           f'{sat[0] if sat else None} s')
+    assert max(abs(x - target) for x in last) < 0.01, why
+
+
+def _state(rec, since):
+    f = rec.last().layout.dim[0].label.split(',')
+    return [(t, dict(zip(f, m.data))) for _, t, m in rec.snapshot() if t >= since]
+
+
+def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(procs):
+    from std_msgs.msg import Float64MultiArray
+    procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
+                params={'stale_timeout': 0.25})
+    with Probe('ref_probe') as probe:
+        plant = ProbePlant(probe)
+        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+                       'the controller')
+        # one point with a velocity: a stream sample, held and extrapolated as p + v tau
+        pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
+        t_sent = time.monotonic()
+        time.sleep(1.6)
+        ramp = [(t - t_sent, s) for t, s in _state(state, t_sent + 1.0)]
+        # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
+        pts = [JointTrajectoryPoint(positions=[0.4]), JointTrajectoryPoint(positions=[0.6])]
+        pts[0].time_from_start.sec = 0
+        pts[1].time_from_start.sec = 1
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=pts))
+        t_traj = time.monotonic()
+        time.sleep(2.2)
+        traj = [(t - t_traj, s) for t, s in _state(state, t_traj)]
+        with plant.lock:
+            x1 = plant.history[-1][1]
+    # after the shaper's 0.5 s merge the reference is the extrapolated stream (receipt -> tick ~ms)
+    for tau, s in ramp:
+        assert s['x_ref'] == pytest.approx(0.1 + 0.2 * tau, abs=0.004)
+        assert s['x_ref_dot'] == pytest.approx(0.2, abs=0.01)
+    mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
+    assert mid and all(0.4 < x < 0.6 for x in mid)
+    assert [s['x_ref'] for tau, s in traj if tau > 1.6] == pytest.approx([0.6] * len([1 for tau, _ in traj
+                                                                                       if tau > 1.6]), abs=1e-3)
+    assert x1 == pytest.approx(0.6, abs=0.01)
