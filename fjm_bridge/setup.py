@@ -17,7 +17,7 @@ setup(
         ('share/' + package_name + '/firmware/src', glob('firmware/src/*.c')),
         ('share/' + package_name + '/firmware/host', glob('firmware/host/*.c')),
         ('share/' + package_name + '/firmware/tests', glob('firmware/tests/*.c')),
-        ('share/' + package_name + '/firmware/vectors', glob('firmware/vectors/*')),
+        ('share/' + package_name + '/firmware/vectors', glob('firmware/vectors/*.txt') + glob('firmware/vectors/*.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

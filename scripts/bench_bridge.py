@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,7 +39,7 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from fjm_bridge import protocol  # noqa: E402
-from fjm_bridge.testing import EmulatorProcess  # noqa: E402
+from fjm_bridge.testing import EmulatorProcess, FreezeMonitor  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 
@@ -91,41 +90,16 @@ def pct(a, q):
     return float(np.percentile(a, q)) if len(a) else float('nan')
 
 
-STALL_MONITOR = r"""
-import os, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
-except OSError:
-    pass
-end = time.time() + float(sys.argv[1])
-prev = time.time_ns()
-out = []
-while prev < end * 1e9:
-    time.sleep(0.0005)
-    now = time.time_ns()
-    if now - prev > 2_000_000:
-        out.append(f'{prev} {now}')
-    prev = now
-print('\n'.join(out))
-"""
-
-
-def stalls_of(proc) -> list:
-    out, _ = proc.communicate(timeout=60)
-    return [tuple(map(int, line.split())) for line in out.splitlines() if line.strip()]
-
-
 def bench_latency(workdir: Path, seconds: float) -> dict:
     log = workdir / 'bridge-latency.log'
     with Session(workdir, ['--plant', 'pattern', '--rate', '400'], {'latency_log': str(log)}, name='lat') as s:
         time.sleep(0.5)
         # a 2 kHz SCHED_FIFO 90 loop: every gap > 2 ms is a freeze of this machine (the VM), not of the bridge
-        monitor = subprocess.Popen([sys.executable, '-c', STALL_MONITOR, str(seconds + 0.2)],
-                                   stdout=subprocess.PIPE, text=True)
-        t0 = time.monotonic()
-        time.sleep(seconds)
-        items = s.js.since(t0)
-        stalls = stalls_of(monitor)
+        with FreezeMonitor(0.002) as monitor:
+            t0 = time.monotonic()
+            time.sleep(seconds)
+            items = s.js.since(t0)
+        stalls = [(int(a * 1e9), int(b * 1e9)) for a, b in monitor.freezes]
         s.emu.flush_logs()
         tx = {x['link']: x for x in s.emu.tx_states() if x['boot'] == 1}
         s.procs.stop_all()          # the bridge closes its latency log
@@ -160,8 +134,14 @@ def bench_latency(workdir: Path, seconds: float) -> dict:
 
 
 def bench_rate(workdir: Path, rate: float, seconds: float) -> dict:
-    """Frames the MCU wrote in a window (its tx log) against frames the subscriber got (by their counts)."""
-    with Session(workdir, ['--plant', 'pattern', '--rate', f'{rate:g}'], name=f'rate{int(rate)}') as s:
+    """Compare the frames the MCU wrote in a window (its tx log) with those the bridge published.
+
+    The bridge's latency log lists what it published; a subscriber in another process
+    counts what arrived.
+    """
+    log = workdir / f'rate{int(rate)}-published.log'
+    with Session(workdir, ['--plant', 'pattern', '--rate', f'{rate:g}'], {'latency_log': str(log)},
+                 name=f'rate{int(rate)}') as s:
         time.sleep(0.5)
         s.wait_diag()
         v0 = s.bridge_values()
@@ -176,13 +156,15 @@ def bench_rate(workdir: Path, rate: float, seconds: float) -> dict:
         s.emu.flush_logs()
         tx = [x for x in s.emu.tx_states() if ta <= x['write_ns'] * 1e-9 < tb]
         e = s.emu.stats()
+        s.procs.stop_all()      # the bridge closes its log
+    published = {int(line.split()[0]) for line in log.read_text().splitlines() if line.strip()}
 
     def d(key):
         return int(v1[key]) - int(v0[key])
 
     sent = {x['link'] for x in tx}
-    missing = len(sent - got)
-    return {'rate_hz': rate, 'sent': len(sent), 'achieved_hz': len(sent) / (tb - ta), 'missing': missing,
+    return {'rate_hz': rate, 'sent': len(sent), 'achieved_hz': len(sent) / (tb - ta),
+            'unpublished': len(sent - published), 'not_received': len(sent - got),
             'late': d('late_frames'), 'seq_gaps': d('seq_gaps'), 'crc_errors': d('crc_errors') + d('framing_errors'),
             'mcu_tx_dropped': e['tx_dropped'], 'pty_lost': sum(x['lost'] for x in tx),
             'line_load_pct': 100.0 * rate * protocol.FRAME_LENGTH[protocol.STATE] * 10 / protocol.DEFAULT_BAUD}
@@ -242,15 +224,16 @@ def main(argv=None) -> int:
         best = 0
         for rate in args.rates:
             r = bench_rate(workdir, rate, args.seconds)
-            # sustained: nothing lost or damaged on the link, and every frame the MCU wrote in the window
-            # reached the subscriber, but those the bridge dropped as stale after a freeze of the machine
+            # sustained: nothing lost or damaged on the link, and the bridge published every frame the MCU
+            # wrote in the window but those it dropped as stale after a freeze of the machine
             link_ok = r['seq_gaps'] == 0 and r['mcu_tx_dropped'] == 0 and r['pty_lost'] == 0 and r['crc_errors'] == 0
-            clean = link_ok and r['missing'] == 0
-            ok = link_ok and r['missing'] <= r['late']
+            clean = link_ok and r['unpublished'] == 0
+            ok = link_ok and r['unpublished'] <= r['late']
             best = rate if ok else best
             print(f"  {rate:6.0f} Hz: line {r['line_load_pct']:5.1f} %, MCU wrote {r['sent']} "
-                  f"({r['achieved_hz']:.0f}/s), not received {r['missing']} (stale after a freeze {r['late']}), "
-                  f"seq gaps {r['seq_gaps']}, crc {r['crc_errors']}, MCU tx dropped {r['mcu_tx_dropped']} -> "
+                  f"({r['achieved_hz']:.0f}/s), not published {r['unpublished']} (stale after a freeze "
+                  f"{r['late']}), not received by the subscriber {r['not_received']}, seq gaps {r['seq_gaps']}, "
+                  f"crc {r['crc_errors']}, MCU tx dropped {r['mcu_tx_dropped']} -> "
                   f"{'sustained' if clean else 'sustained but for freezes' if ok else 'NOT sustained'}")
         print(f'  max sustained state-frame rate: {best:g} Hz')
     if 'corruption' not in args.skip:

@@ -92,6 +92,7 @@ def main() -> int:
 
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64, Float64MultiArray
+    from std_srvs.srv import SetBool
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     common = {'executor': a.executor, 'realtime_priority': a.realtime_priority}
@@ -115,7 +116,14 @@ def main() -> int:
             pc0 = time.process_time()
             t0 = time.monotonic()
             floor_proc = floor_loop(a.duration)
-            time.sleep(a.duration)
+            refaults = 0
+            while time.monotonic() - t0 < a.duration:
+                time.sleep(0.1)
+                last = cs_rec.last()
+                if last is not None and last.data[17] != 0.0:
+                    # a latched fault (the loop refuses periods > 50 ms: a stalled machine); re-enable
+                    refaults += 1
+                    probe.call(SetBool, '/synergetic/enable', SetBool.Request(data=True))
             t1 = time.monotonic()
             c1 = {p.name: cpu_seconds(p.pid) for p in (sim, ctl)}
             pc1 = time.process_time()
@@ -150,7 +158,7 @@ def main() -> int:
     print(f'fjm bench_stack: sim 400 Hz + controller, {el:.1f} s window, executor {a.executor}, '
           f'realtime_priority {a.realtime_priority}, phase_lock {not a.no_phase_lock}')
     print(f'  controller ticks: {len(css)} ({len(css) / el:.1f} Hz), voltages received {len(us)}, '
-          f'enabled ticks {sum(1 for _, _, m in css if m.data[i_en] > 0.5)}')
+          f'enabled ticks {sum(1 for _, _, m in css if m.data[i_en] > 0.5)}, faults re-enabled {refaults}')
     p50, p99, mx = percentiles(jitter)
     print(f'  timer period jitter |period - 2.5 ms|: p50 {p50 * ms:.3f} ms, p99 {p99 * ms:.3f} ms, '
           f'max {mx * ms:.3f} ms   (target p99 <= 0.25 ms)')

@@ -58,6 +58,8 @@ def _text(value: Any) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
+        if any(isinstance(v, float) for v in value):   # rcl wants one type per list: 0 -> 0.0
+            value = [float(v) for v in value]
         return '[' + ','.join(_text(v) for v in value) + ']'
     return str(value)
 
@@ -216,6 +218,23 @@ def procs(tmp_path):
     """A :class:`Processes` whose nodes are stopped and reaped when the test ends."""
     with Processes(tmp_path / 'logs') as p:
         yield p
+
+
+def skip_if_stalled(state_messages: Iterable) -> None:
+    """Skip the test if the controller latched ``bad_dt`` in these ``/fjm/controller_state`` messages.
+
+    ControlLoop refuses a period longer than 20 control periods (50 ms): the machine stalled
+    the controller, which then outputs 0 V until re-enabled -- by design. A shared VM does
+    that now and then; the run then shows nothing about what the test checks.
+    """
+    msgs = list(state_messages)
+    if not msgs:
+        return
+    fields = msgs[-1].layout.dim[0].label.split(',')
+    i_fault, i_period = fields.index('fault'), fields.index('period')
+    if any(m.data[i_fault] == 5.0 for m in msgs):
+        longest = max(m.data[i_period] for m in msgs)
+        pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
 
 
 # --- the in-test node -----------------------------------------------------------------------

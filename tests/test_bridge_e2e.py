@@ -10,9 +10,11 @@ Two deviations from the sim stack's run, both measured and explained in fjm_brid
 * the controller's ``stale_timeout`` is 50 ms instead of 12.5 ms: this machine (a VM) freezes
   for 10-100 ms about twice a second, and a freeze shorter than the stale timeout but longer
   than the age it leaves the last sample with latches the controller's stale fault;
-* a run whose move (the first second) was hit by such a freeze of the whole machine (a
-  controller period > 20 ms in the bag) and missed the floors is run once more; the failure
-  message says so. Without a freeze the floors must hold the first time.
+* a run that failed and was hit by such a freeze of the whole machine (> 20 ms, seen by
+  fjm_bridge.testing.FreezeMonitor, a SCHED_FIFO 90 loop; the controller latches a fault for
+  a period > 50 ms, and a freeze during the move costs overshoot) is run again, up to 3 runs;
+  the failure message lists them. A run without a freeze must meet
+  the floors the first time.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ pytest.importorskip('rclpy')
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from fjm_bridge.testing import EmulatorProcess  # noqa: E402
+from fjm_bridge.testing import EmulatorProcess, FreezeMonitor  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 
@@ -42,7 +44,7 @@ COUNT = 2 * math.pi / 4000
 TS_MAX = 1.5 * 0.50
 PO_MAX = 1.5 * 1.0
 ESS_MAX = 1.5 * COUNT
-FREEZE = 0.020          # s: a controller period this long is a freeze of the machine
+FREEZE = 0.020          # s: a freeze of the whole machine this long (FreezeMonitor) disturbs the loop
 PLANT = load_plant_config()
 LINK = Encoder.from_config(PLANT.link_encoder)
 MOTOR = Encoder.from_config(PLANT.motor_encoder)
@@ -54,7 +56,8 @@ def _run(workdir: Path, emu_args) -> dict:
     extra = workdir / 'controller.yaml'
     extra.write_text('synergetic:\n  ros__parameters:\n    stale_timeout: 0.05\n')
     out = workdir / 'run'
-    with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args)) as emu:
+    with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args)) as emu, \
+            FreezeMonitor(0.02) as monitor:
         cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
                '--params-file', str(extra), '--out', str(out)]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -85,19 +88,20 @@ def _run(workdir: Path, emu_args) -> dict:
                 if conn.topic in ('/joint_states', '/fjm/controller_state', '/fjm/reference'):
                     msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
     res['msgs'] = msgs
-    res['freeze'] = _longest_controller_period(msgs)
+    res['freeze'] = monitor.longest()
+    res['controller_period'] = _longest_controller_period(msgs)
     return res
 
 
 def _longest_controller_period(msgs) -> float:
-    """Longest controller tick period in the first second of the move (s): a freeze of the machine."""
+    """Longest controller tick period over the run (s): a freeze of the machine when >> 2.5 ms."""
     cs, ref = msgs.get('/fjm/controller_state'), msgs.get('/fjm/reference')
     if not cs or not ref:
         return 0.0
     t0 = ref[0][0]
     fields = cs[0][1].layout.dim[0].label.split(',')
     k = fields.index('period')
-    return max((m.data[k] for t, m in cs if t0 <= t <= t0 + 1.0), default=0.0)
+    return max((m.data[k] for t, m in cs if t0 <= t <= t0 + DURATION), default=0.0)
 
 
 def _within_floors(seg) -> bool:
@@ -105,19 +109,23 @@ def _within_floors(seg) -> bool:
             and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
 
 
-def _judged_run(tmp_path, name, emu_args, ok=_within_floors):
-    first = _run(tmp_path / f'{name}-1', emu_args)
-    if ok(first['seg']) or first['freeze'] < FREEZE or first['rc'] != 0:
-        return first, None
-    return _run(tmp_path / f'{name}-2', emu_args), first
+def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3):
+    """Run; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine."""
+    earlier = []
+    for i in range(attempts):
+        res = _run(tmp_path / f'{name}-{i + 1}', emu_args)
+        if (res['rc'] == 0 and ok(res['seg'])) or res['freeze'] < FREEZE or i == attempts - 1:
+            return res, earlier
+        earlier.append(res)
 
 
-def _explain(res, first=None) -> str:
-    text = (f"segment {res['seg']}; longest controller period in the move {res['freeze'] * 1e3:.0f} ms; "
+def _explain(res, earlier=()) -> str:
+    text = (f"segment {res['seg']}; longest freeze of the machine {res['freeze'] * 1e3:.0f} ms, "
+            f"longest controller period {res['controller_period'] * 1e3:.0f} ms; "
             f"emulator {res['emu']}\n{res['stdout'][-1500:]}")
-    if first is not None:
-        text = (f"second run (the first was hit by a {first['freeze'] * 1e3:.0f} ms freeze and missed: "
-                f"{first['seg']})\n" + text)
+    for k, e in enumerate(earlier):
+        text = (f"attempt {k + 1} was hit by a {e['freeze'] * 1e3:.0f} ms freeze of the machine and failed "
+                f"(rc {e['rc']}, {e['seg']})\n") + text
     return text
 
 

@@ -18,7 +18,6 @@ from fjm_bridge import protocol as p
 from fjm_bridge.emulator import firmware_dir
 from fjm_bridge.testing import EmulatorProcess, parse_kv
 from fjm_description.config import load_plant_config
-from fjm_sim.encoder import Encoder
 
 FIRMWARE = firmware_dir()
 
@@ -90,8 +89,8 @@ def test_emulator_starts_as_one_command_and_announces_the_rig(emulator):
     host = Host(emu.link)
     h = host.hello()
     cfg = load_plant_config()
-    assert (h.version, h.link_cpr, h.motor_cpr) == (p.PROTOCOL_VERSION, cfg.link_encoder.counts_per_rev,
-                                                     cfg.motor_encoder.counts_per_rev)
+    expected = (p.PROTOCOL_VERSION, cfg.link_encoder.counts_per_rev, cfg.motor_encoder.counts_per_rev)
+    assert (h.version, h.link_cpr, h.motor_cpr) == expected
     assert (h.state_period_us, h.watchdog_ms, h.u_max_mv) == (2500, 50, 12000)
     host.close()
 
@@ -126,7 +125,8 @@ def test_watchdog_stops_the_motor_within_50_ms_of_the_last_command(emulator):
     host = Host(emu.link)
     host.read_for(0.3, volts=6.0)
     ev = parse_kv(emu.wait_for('EVENT watchdog', timeout=2.0))   # commands stopped: the MCU cuts the output
-    assert 0.0 < ev['off_after_ms'] <= 50.0
+    # 50 ms on the MCU's clock; a freeze of this machine can only make the emulator's tick late
+    assert 0.0 < ev['off_after_ms'] - ev['tick_late_ms'] <= 50.0, ev
     msgs = host.read_for(0.1)
     after = [x for x in states(msgs) if x.t_us >= ev['t_us']]   # older frames were still in the pty buffer
     assert after and all(x.watchdog and not x.enabled and x.u_mv == 0 for x in after)

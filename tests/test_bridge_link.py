@@ -8,7 +8,6 @@ clamped and only while the link is healthy; otherwise 0 V and disable.
 
 from __future__ import annotations
 
-import math
 import random
 
 import pytest
@@ -262,7 +261,7 @@ def test_mcu_error_reports_show_in_the_diagnostics():
 def test_late_frames_are_not_published():
     link, mcu = started(LinkConfig(max_lag=0.02))
     _, t = run(link, mcu, 20, 0.0)
-    late, out_t = [], t
+    late = []
     for k in range(10):   # from now on each frame arrives 30 ms later than its time
         late += link.on_bytes(p.encode(mcu.state()), t + (k + 1) * PERIOD + 0.03)[0]
     assert late == []
@@ -306,7 +305,6 @@ def test_corrupted_streams_publish_zero_wrong_values(seed, rate, resets):
     link.on_connect(0.0)
     mcu = FakeMcu()
     truth = set()
-    order = []
     t = 0.0
     published = []
     for block in range(resets + 1):
@@ -340,3 +338,15 @@ def test_corrupted_streams_publish_zero_wrong_values(seed, rate, resets):
         assert len(offsets) == 1, f'boot {boot}: angle not a fixed offset of the counts'
     if rate <= 1e-3:   # a lost HELLO costs the frames up to the next one: the fake MCU does not answer requests
         assert len(published) >= 0.5 * len(mcu.sent)
+
+
+def test_a_silent_open_port_is_to_be_reopened():
+    link, mcu = started(LinkConfig(silence_reopen=1.0))
+    _, t = run(link, mcu, 4, 0.0)
+    assert not link.should_reopen(t + 0.9)
+    assert link.should_reopen(t + 1.1)
+    link.on_disconnect(t + 1.1)
+    link.on_connect(t + 1.2)
+    assert not link.should_reopen(t + 2.0)            # a fresh open gets its own second
+    assert link.should_reopen(t + 2.3)
+

@@ -223,6 +223,24 @@ def test_a_silent_mcu_is_an_error_and_commands_are_blocked(rig):
     rig.emu.wait_for('EVENT stall')
     assert rig.wait_status(lambda lv, m, v: lv == 2 and 'no valid state frame' in m, 3.0), rig.status()
     assert rig.wait_status(lambda lv, m, v: int(v['commands_blocked']) > blocked, 3.0)
+    # silent for more than silence_reopen (1 s): the bridge closes and reopens the port
+    assert rig.wait_status(lambda lv, m, v: int(v['silent_reopens']) >= 1, 3.0), rig.status()
+    rig.ctl.active = False
+    rig.wait_healthy()
+
+
+def test_delayed_state_frames_are_stale_an_error_and_block_commands(rig):
+    rig.wait_healthy()
+    late, blocked = (int(rig.status()[2][k]) for k in ('late_frames', 'commands_blocked'))
+    rig.ctl.volts, rig.ctl.active = 0.5, True
+    rig.emu.send('delay 120')               # every frame now reaches the host 120 ms late
+    assert rig.wait_status(lambda lv, m, v: lv == 2 and 'no valid state frame' in m, 3.0), rig.status()
+    assert rig.wait_status(lambda lv, m, v: int(v['late_frames']) > late + 50
+                           and int(v['commands_blocked']) > blocked, 3.0), rig.status()
+    n = len(rig.js)
+    time.sleep(0.3)
+    assert len(rig.js) == n, 'stale frames were published'
+    rig.emu.send('delay 0')
     rig.ctl.active = False
     rig.wait_healthy()
 
@@ -250,7 +268,8 @@ def test_a_frozen_host_is_stopped_by_the_mcu_watchdog_within_50_ms(rig):
     finally:
         os.kill(rig.bridge.pid, signal.SIGCONT)
     rig.ctl.active = False
-    assert 0 < ev['off_after_ms'] <= 50.0
+    # 50 ms on the MCU's clock; a freeze of this machine can only make the emulator's tick late
+    assert 0 < ev['off_after_ms'] - ev['tick_late_ms'] <= 50.0, ev
     time.sleep(0.1)
     rig.emu.flush_logs()
     tx = rig.emu.tx_states()

@@ -15,10 +15,11 @@ import time
 import pytest
 
 pytest.importorskip('rclpy')
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
-from nodeproc import CONFIG, Probe, procs  # noqa: E402,F401
+from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
@@ -29,45 +30,78 @@ PERIOD = 0.0025
 TIMEOUT = 0.05    # the sim's default command_timeout, s
 
 
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def _sim_clock_offset(js_items, true_items) -> float:
+    """``stamp - t`` of the sim: /joint_states stamps and true_state sim times of one sample.
+
+    The sim publishes the two messages of a sample back to back; each true_state is paired
+    with the /joint_states received just before it, and the most common offset wins (a
+    catch-up burst can mis-pair a few).
+    """
+    from collections import Counter
+    import bisect
+    rx = [t for _, t, _ in js_items]
+    votes = Counter()
+    for _, t, m in true_items:
+        i = bisect.bisect_right(rx, t) - 1
+        if i >= 0:
+            votes[round(_stamp(js_items[i][2]) - m.data[0], 5)] += 1
+    return votes.most_common(1)[0][0]
+
+
 def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     sim = procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
     ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
     with Probe('kill_probe') as probe:
+        js = probe.subscribe('/joint_states', JointState)
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
-        u = probe.subscribe('/fjm/motor_voltage', Float64)
-        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        procs.wait_for(lambda: len(state) > 400, 30, 'the controller to run')
         fields = true.last().layout.dim[0].label.split(',')
         assert fields == ['t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd']
         i_u = fields.index('u_applied')
         # the controller holds the link against 50 N*m: the motor gets a clearly non-zero voltage
-        assert probe.wait_for(lambda: abs(true.last().data[i_u]) > 1.0, timeout=5)
+        ok = probe.wait_for(lambda: abs(true.last().data[i_u]) > 1.0, timeout=5)
+        skip_if_stalled(state.messages())
+        assert ok
         ctl.kill()
         time.sleep(0.5)
         assert sim.alive()
-        last_cmd = u.snapshot()[-1][1]              # receipt of the controller's last voltage
-        after = [(t, m.data[i_u]) for _, t, m in true.snapshot() if t > last_cmd]
+        js_items, true_items, st_items = js.snapshot(), true.snapshot(), state.snapshot()
+    skip_if_stalled(m for _, _, m in st_items)
+    # when the controller's last tick ran (host clock): the stamp of the sample it used plus
+    # the sample's age at the tick (the delivery before it is left out: it can only add)
+    cf = st_items[-1][2].layout.dim[0].label.split(',')
+    last = st_items[-1][2].data
+    last_cmd = last[cf.index('sample_stamp')] + last[cf.index('sample_age')]
+    # when each true state held (host clock): sim time + the sim's stamp offset
+    offset = _sim_clock_offset(js_items, true_items)
+    states = [(m.data[0] + offset, m.data[i_u]) for _, _, m in true_items]
+    after = [(t, v) for t, v in states if t > last_cmd]
     zero = [t for t, v in after if v == 0.0]
     assert zero, 'the sim kept a voltage after the controller died'
     assert all(v == 0.0 for t, v in after if t >= zero[0])
-    assert any(v != 0.0 for t, v in after if t < zero[0]), 'the last command was held until the timeout'
+    assert any(v != 0.0 for t, v in after if t < zero[0]), 'the last command is held until the timeout'
     delay = zero[0] - last_cmd
-    # receipt times (probe) of the last command and of the first 0 V sample: 0 V comes with the
-    # first sample after command receipt + timeout; the slack covers delivery on a loaded machine
-    assert TIMEOUT - 0.005 <= delay <= TIMEOUT + PERIOD + 0.015, f'0 V {delay * 1e3:.1f} ms after the last command'
+    # 0 V from the first sample after command receipt + timeout; receipt came after the tick
+    assert TIMEOUT <= delay <= TIMEOUT + PERIOD + 0.01, f'0 V {delay * 1e3:.1f} ms after the last command'
 
 
 def test_sim_clamps_commands_and_applies_zero_for_nan(procs):
     procs.start('sim', params_files=FILES[:1])
     with Probe('clamp_probe') as probe:
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
-        procs.wait_for(lambda: len(true) > 10 and probe.count_subscribers('/fjm/motor_voltage') > 0, 30,
-                       'the sim to run')
-        seen = {}
+        pub = probe.publisher('/fjm/motor_voltage', Float64)
+        procs.wait_for(lambda: len(true) > 10 and pub.get_subscription_count() > 0, 30, 'the sim to run')
+        command = Float64(data=0.0)
+        probe.timer(0.01, lambda: pub.publish(command))    # a 100 Hz "controller"
         for cmd, expect in ((100.0, 12.0), (-100.0, -12.0), (float('nan'), 0.0), (3.5, 3.5)):
-            probe.publish('/fjm/motor_voltage', Float64(data=cmd))
+            command.data = cmd
             ok = probe.wait_for(lambda: true.last().data[5] == expect, timeout=2)
-            seen[cmd] = true.last().data[5]
-            assert ok, f'command {cmd} V: the sim applies {seen[cmd]} V, expected {expect} V'
+            assert ok, f'command {cmd} V: the sim applies {true.last().data[5]} V, expected {expect} V'
 
 
 class FakeEncoders:
@@ -102,7 +136,9 @@ def _start_controller(procs, probe, stale_timeout):
     # a setpoint away from the (frozen) measured angle: the law pushes a clearly non-zero voltage
     pt = JointTrajectoryPoint(positions=[0.3])
     probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
-    assert probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=5), 'no voltage before the fault'
+    ok = probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=5)
+    skip_if_stalled(state.messages())
+    assert ok, 'no voltage before the fault'
     return enc, u, state, diag
 
 
@@ -124,14 +160,21 @@ def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs)
         assert probe.wait_for(lambda: any(s.level == DiagnosticStatus.ERROR
                                           for s in _controller_status(diag, t_stop)), timeout=3), \
             'no ERROR on /diagnostics'
+        skip_if_stalled(m for _, t, m in state.snapshot() if t < t_stop + stale)
         err = [s for s in _controller_status(diag, t_stop) if s.level == DiagnosticStatus.ERROR][0]
         assert 'stale' in err.message
         values = {kv.key: kv.value for kv in err.values}
         assert int(values['stale_events']) == 1
         volts = [(t, m.data) for _, t, m in u.snapshot() if t > t_stop]
         first_zero = next(t for t, v in volts if v == 0.0)
-        # 0 V once stale_timeout has passed without a sample (plus a tick and delivery)
-        assert first_zero - last_sample < stale + 2 * PERIOD + 0.02
+        # 0 V once stale_timeout has passed without a sample: not before (delays only add) ...
+        assert first_zero - last_sample >= stale
+        # ... and within a couple of ticks after, plus the time the controller itself stalled,
+        # which does not count against the publisher (its ticks show it)
+        i_period = state.last().layout.dim[0].label.split(',').index('period')
+        slept = sum(m.data[i_period] - PERIOD for _, t, m in state.snapshot()
+                    if last_sample < t <= first_zero + 0.01 and m.data[i_period] > 2 * PERIOD)
+        assert first_zero - last_sample <= stale + slept + 2 * PERIOD + 0.02
         assert all(v == 0.0 for t, v in volts if t >= first_zero)
         f = state.last().layout.dim[0].label.split(',')
         assert state.last().data[f.index('fault')] == 1.0

@@ -11,8 +11,9 @@ import time
 import pytest
 
 pytest.importorskip('rclpy')
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
-from nodeproc import CONFIG, Probe, procs  # noqa: E402,F401
+from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 FILES = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
@@ -68,6 +69,7 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     f = _fields(state)
     i_sat, i_unsat, i_en = f.index('saturated'), f.index('u_unsat'), f.index('enabled')
     time.sleep(0.5)
+    skip_if_stalled(state.messages())
     held = [m.data for m in u.messages()[-200:]]
     # holding against 50 N*m needs about -50/30 V: more than the 1 V limit set below
     assert sum(held) / len(held) < -1.2, f'mean u {sum(held) / len(held):.2f} V'
@@ -77,6 +79,7 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     assert res[0].successful, res[0].reason
     assert probe.get_parameters('synergetic', ['plant.u_max']) == {'plant.u_max': 1.0}
     time.sleep(0.5)
+    skip_if_stalled(state.messages())
     after = [m.data for _, t, m in u.snapshot() if t > t_set + 0.02]
     assert len(after) > 100
     assert max(abs(v) for v in after) <= 1.0 + 1e-12
@@ -85,3 +88,23 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     assert all(s[i_en] == 1.0 for s in st)
     assert sum(s[i_sat] for s in st) > 0.5 * len(st)
     assert min(s[i_unsat] for s in st) < -1.0
+
+
+def test_reset_forgets_the_disturbance_estimate(stack):
+    from std_srvs.srv import Trigger
+    probe, u, state, ctl = stack
+    i_d = _fields(state).index('d_hat')
+    # d_hat adapts towards the 50 N*m the sim applies
+    ok = probe.wait_for(lambda: state.last().data[i_d] > 5.0, timeout=5)
+    skip_if_stalled(state.messages())
+    assert ok, f'd_hat = {state.last().data[i_d]:.2f} N*m'
+    res = probe.call(Trigger, '/synergetic/reset', Trigger.Request())
+    t_reset = time.monotonic()
+    assert res.success, res.message
+    time.sleep(0.2)
+    after = [m.data[i_d] for _, t, m in state.snapshot() if t > t_reset]
+    # (a state message or two may have been on the way when the service answered)
+    i0 = min(range(min(len(after), 10)), key=lambda i: abs(after[i]))
+    assert after and abs(after[i0]) < 1.0, f'd_hat right after ~/reset: {after[:10]} N*m'
+    # ... and it adapts again from there
+    assert after[-1] > after[i0]

@@ -8,8 +8,9 @@ import time
 import pytest
 
 pytest.importorskip('rclpy')
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
-from nodeproc import Probe, procs  # noqa: E402,F401
+from nodeproc import Probe  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 

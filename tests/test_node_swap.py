@@ -14,12 +14,13 @@ import time
 import pytest
 
 pytest.importorskip('rclpy')
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
-from nodeproc import CONFIG, Probe, procs  # noqa: E402,F401
+from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -78,6 +79,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
             hist = list(plant.history)
         assert ctl.alive()
         rows = _state(state, t_sent)
+        skip_if_stalled(state.messages())
     end = hist[-1][0]
     last = [x for t, x in hist if t > end - 0.5]
     assert len(last) > 50
@@ -110,7 +112,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
         t_sent = time.monotonic()
         time.sleep(1.6)
-        ramp = [(t - t_sent, s) for t, s in _state(state, t_sent + 1.0)]
+        ramp = [(t - t_sent, s) for t, s in _state(state, t_sent)]
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
         pts = [JointTrajectoryPoint(positions=[0.4]), JointTrajectoryPoint(positions=[0.6])]
         pts[0].time_from_start.sec = 0
@@ -121,12 +123,21 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         traj = [(t - t_traj, s) for t, s in _state(state, t_traj)]
         with plant.lock:
             x1 = plant.history[-1][1]
-    # after the shaper's 0.5 s merge the reference is the extrapolated stream (receipt -> tick ~ms)
-    for tau, s in ramp:
-        assert s['x_ref'] == pytest.approx(0.1 + 0.2 * tau, abs=0.004)
-        assert s['x_ref_dot'] == pytest.approx(0.2, abs=0.01)
+        skip_if_stalled(m for _, t, m in state.snapshot() if t >= t_sent)
+    # after the shaper's 0.5 s merge the reference is the stream extrapolated at 0.2 rad/s: between
+    # two ticks it grows by 0.2 rad/s times the controller's own measured periods in between
+    late = [s for tau, s in ramp if tau > 0.9]
+    assert len(late) > 100
+    for s in late:
+        assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9)
+    elapsed = sum(s['period'] for s in late[1:])
+    assert late[-1]['x_ref'] - late[0]['x_ref'] == pytest.approx(0.2 * elapsed, rel=0.01)
+    # and it starts from the sample's position, 0.1 rad, at its receipt (delivery took ~ms)
+    tau, s = [(tau, s) for tau, s in ramp if tau > 0.9][0]
+    assert s['x_ref'] == pytest.approx(0.1 + 0.2 * tau, abs=0.01)
+    # the trajectory: from 0.4 towards 0.6 rad within 1 s, then held at 0.6 rad
     mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
     assert mid and all(0.4 < x < 0.6 for x in mid)
-    assert [s['x_ref'] for tau, s in traj if tau > 1.6] == pytest.approx([0.6] * len([1 for tau, _ in traj
-                                                                                       if tau > 1.6]), abs=1e-3)
+    end = [s['x_ref'] for tau, s in traj if tau > 1.6]
+    assert end and all(x == pytest.approx(0.6, abs=1e-3) for x in end)
     assert x1 == pytest.approx(0.6, abs=0.01)

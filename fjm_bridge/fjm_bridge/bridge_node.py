@@ -24,8 +24,9 @@ Safety
 ------
 * host watchdog: no ``/fjm/motor_voltage`` for ``command_timeout`` s -> 0 V, disabled,
   repeated every ``keepalive_period`` s; the MCU's own watchdog (50 ms) backs it up;
-* no valid STATE for ``state_timeout`` s -> ERROR, commands blocked; a port that fails
-  is closed and reopened every ``reopen_period`` s (unplug/replug);
+* no valid STATE for ``state_timeout`` s -> ERROR, commands blocked; a port that fails, or
+  gives no valid frame for ``silence_reopen`` s, is closed and reopened every
+  ``reopen_period`` s (unplug/replug, a USB adapter that hangs);
 * on shutdown (SIGINT/SIGTERM) it sends disable before closing the port.
 
 Parameters
@@ -33,7 +34,7 @@ Parameters
 ``port`` (read-only), ``baud`` (read-only), ``plant.u_max`` (V),
 ``link_encoder.{counts_per_rev,direction,offset}``,
 ``motor_encoder.{counts_per_rev,gear_ratio,direction,offset}`` (plant.yaml),
-``command_timeout``, ``state_timeout``, ``reopen_period``, ``keepalive_period``,
+``command_timeout``, ``state_timeout``, ``reopen_period``, ``silence_reopen``, ``keepalive_period``,
 ``max_lag`` (s), ``max_joint_speed`` (rad/s), ``velocity_window``, ``on_reset``
 (continue | raw), ``exclusive``, ``executor``, ``realtime_priority``.
 """
@@ -86,6 +87,8 @@ BRIDGE_PARAMETERS = {
                                              'for this long, s (shorter than the MCU watchdog, 50 ms)'),
     'state_timeout': ParamSpec(0.1, _POS, 'ERROR and commands blocked after no valid STATE for this long, s'),
     'reopen_period': ParamSpec(0.5, _POS, 'retry period of opening the port, s'),
+    'silence_reopen': ParamSpec(1.0, _POS, 'close and reopen an open port that gave no valid frame for this '
+                                           'long, s'),
     'keepalive_period': ParamSpec(0.02, _POS, 'period of the disable frames while no command comes, s'),
     'max_lag': ParamSpec(0.05, _POS, 'a STATE later than this behind the best delivery seen is stale, s'),
     'max_joint_speed': ParamSpec(100.0, Range(0.0, 1e5, low_open=True),
@@ -117,7 +120,8 @@ def link_config(params: dict) -> LinkConfig:
         u_max=params['plant.u_max'], command_timeout=params['command_timeout'],
         state_timeout=params['state_timeout'], keepalive_period=params['keepalive_period'],
         max_lag=params['max_lag'], max_joint_speed=params['max_joint_speed'],
-        velocity_window=params['velocity_window'], on_reset=params['on_reset'])
+        velocity_window=params['velocity_window'], on_reset=params['on_reset'],
+        silence_reopen=params['silence_reopen'])
 
 
 class BridgeNode(Node):
@@ -138,6 +142,8 @@ class BridgeNode(Node):
         self._stopping = threading.Event()
         self.write_errors = 0
         self.open_failures = 0
+        self.silent_reopens = 0
+        self.internal_errors = 0
         self._last_open_error = ''
         self._latency_ns: deque = deque(maxlen=2000)
         self._last_stamp_ns = 0
@@ -219,6 +225,10 @@ class BridgeNode(Node):
                     raise serial.SerialException('write failed')
                 if not ready:
                     self._on_poll()
+                    if self.link.should_reopen(time.monotonic()):
+                        self.silent_reopens += 1
+                        raise serial.SerialException(
+                            f'no valid frame for {self.params["silence_reopen"]:g} s')
                     continue
                 # pyserial opened and configured the port (raw, non-blocking); one read() takes
                 # whatever arrived, without pyserial's per-call overhead
@@ -231,8 +241,15 @@ class BridgeNode(Node):
                 if not self._stopping.is_set():
                     self._close(str(exc))
                 continue
-            self._on_data(data)
-            self._on_poll()
+            try:
+                self._on_data(data)
+                self._on_poll()
+            except Exception as exc:  # a bug must not stop the port's thread: 0 V follows from the timeouts
+                self.internal_errors += 1
+                self.get_logger().error(f'serial thread: {type(exc).__name__}: {exc}')
+            if self.link.should_reopen(time.monotonic()):   # bytes arrive, but never a valid frame
+                self.silent_reopens += 1
+                self._close(f'no valid frame for {self.params["silence_reopen"]:g} s')
 
     def _on_data(self, data: bytes) -> None:
         t_rx = time.perf_counter_ns()
@@ -297,6 +314,8 @@ class BridgeNode(Node):
         values['baud'] = self.params['baud']
         values['write_errors'] = self.write_errors
         values['open_failures'] = self.open_failures
+        values['silent_reopens'] = self.silent_reopens
+        values['internal_errors'] = self.internal_errors
         s = self.link.last_state
         if s is not None:   # motor shaft speed, for a look at the gear
             values['motor_shaft_rpm'] = round(abs(self._js.velocity[1]) * self.params['motor_encoder.gear_ratio']

@@ -38,8 +38,11 @@ MAX_STEP = 0.00025
 
 
 def firmware_dir() -> Path:
-    """The firmware source folder: FJM_FIRMWARE_DIR, else the source tree next to this package,
-    else the installed share/fjm_bridge/firmware."""
+    """Return the firmware source folder.
+
+    FJM_FIRMWARE_DIR, else the source tree next to this package, else the installed
+    share/fjm_bridge/firmware.
+    """
     env = os.environ.get('FJM_FIRMWARE_DIR')
     if env:
         return Path(env)

@@ -50,6 +50,7 @@ class LinkConfig:
     velocity_window: int = 8            # samples of the DifferenceVelocity
     on_reset: str = 'continue'          # 'continue': angles stay continuous across an MCU reset; 'raw'
     reset_warn_time: float = 5.0        # s a reset keeps the diagnostics at WARN
+    silence_reopen: float = 1.0         # s without any valid frame on an open port -> reopen it
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,8 @@ class Link:
         self.last_boot_counter: Optional[int] = None
         self.last_reset_at: Optional[float] = None
         self.last_fresh_at: Optional[float] = None  # reception time of the last published STATE
+        self._last_valid_at: Optional[float] = None  # reception time of the last valid frame of any type
+        self._connected_at = 0.0
         self.last_state: Optional[p.State] = None
         self.last_error: Optional[p.ErrorReport] = None
         self._cmd_seq = 0
@@ -121,6 +124,8 @@ class Link:
         if self.stats.disconnects > 0:
             self.stats.reconnects += 1
         self.connected = True
+        self._connected_at = now
+        self._last_valid_at = None
         self.decoder.reset()
         self._lose_anchor()   # the MCU may have been reset while we were away: the HELLO tells
         self._last_hello_request = -math.inf
@@ -141,6 +146,7 @@ class Link:
         samples, out = [], []
         for msg in self.decoder.feed(data):
             self.stats.frames_in += 1
+            self._last_valid_at = now
             if isinstance(msg, p.State):
                 s = self._on_state(msg, now, out)
                 if s is not None:
@@ -250,8 +256,11 @@ class Link:
         return Sample(link, motor, v_link, v_motor, s, now, mcu_t)
 
     def _plausible(self, a: p.State, b: p.State, h: p.Hello) -> bool:
-        """Could ``b`` follow ``a`` in one boot? Sequence ahead by 1..4096, MCU time consistent with it,
-        encoder steps within ``max_joint_speed``."""
+        """Tell whether ``b`` can follow ``a`` in one boot.
+
+        Sequence ahead by 1..4096, MCU time consistent with it, encoder steps within
+        ``max_joint_speed``.
+        """
         dseq = (b.seq - a.seq) & 0xFFFF
         if not 1 <= dseq <= 4096:
             return False
@@ -267,6 +276,11 @@ class Link:
         return True
 
     # -- commands -------------------------------------------------------------------------
+    def should_reopen(self, now: float) -> bool:
+        """No valid frame of any kind for ``silence_reopen`` s on an open port: close and reopen it."""
+        last = self._last_valid_at if self._last_valid_at is not None else self._connected_at
+        return self.connected and now - last > self.cfg.silence_reopen
+
     def healthy(self, now: float) -> bool:
         """Fresh, valid, announced STATE frames arrive: commands may reach the motor."""
         return (self.connected and self.hello is not None and not self.incompatible

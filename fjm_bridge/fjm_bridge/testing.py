@@ -84,8 +84,11 @@ class EmulatorProcess:
         return parse_kv(line)
 
     def tx_states(self) -> list:
-        """The STATE frames the MCU sent: dicts of boot, seq, t_us, link, motor, u_mv, flags, write_ns,
-        corrupted, lost (values before fault injection)."""
+        """Return the STATE frames the MCU sent.
+
+        Dicts of boot, seq, t_us, link, motor, u_mv, flags, write_ns, corrupted, lost (values
+        before fault injection).
+        """
         keys = ('boot', 'seq', 't_us', 'link', 'motor', 'u_mv', 'flags', 'write_ns', 'corrupted', 'lost')
         out = []
         try:
@@ -158,3 +161,59 @@ def parse_kv(line: str) -> dict:
             else:
                 out[k] = v
     return out
+
+
+_FREEZE_MONITOR = r"""
+import os, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+except (OSError, AttributeError):
+    pass
+threshold = int(float(sys.argv[1]) * 1e9)
+prev = time.time_ns()
+try:
+    while True:
+        time.sleep(0.0005)
+        now = time.time_ns()
+        if now - prev > threshold:
+            print(prev, now, flush=True)
+        prev = now
+except (KeyboardInterrupt, BrokenPipeError):
+    pass
+"""
+
+
+class FreezeMonitor:
+    """Freezes of the whole machine, seen by a 2 kHz SCHED_FIFO 90 loop in a subprocess.
+
+    Every gap of the loop longer than ``threshold`` s is a freeze of the machine (a VM that
+    is descheduled), not of the process under test.
+
+    ``with FreezeMonitor() as fm: ...``, then ``fm.freezes`` is a list of ``(start, end)``
+    CLOCK_REALTIME seconds.
+    """
+
+    def __init__(self, threshold: float = 0.002):
+        self.threshold = threshold
+        self.freezes: list = []
+        self.proc = None
+
+    def __enter__(self) -> 'FreezeMonitor':
+        self.proc = subprocess.Popen([sys.executable, '-c', _FREEZE_MONITOR, str(self.threshold)],
+                                     stdout=subprocess.PIPE, text=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.proc.send_signal(signal.SIGINT)     # our own child, by PID
+        try:
+            out, _ = self.proc.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        for line in out.splitlines():
+            a, b = line.split()
+            self.freezes.append((int(a) * 1e-9, int(b) * 1e-9))
+
+    def longest(self, t0: float = float('-inf'), t1: float = float('inf')) -> float:
+        """Longest freeze overlapping [t0, t1] (realtime s), s."""
+        return max((b - a for a, b in self.freezes if a < t1 and b > t0), default=0.0)

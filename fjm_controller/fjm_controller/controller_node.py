@@ -35,7 +35,7 @@ publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick. 
     x3_hat          rad         estimated motor-side angle
     x4_hat          rad/s       estimated motor-side velocity
     u_unsat         V           law output before saturation
-    saturated       0/1         1 when \\|u_unsat\\| > u_max
+    saturated       0/1         1 when abs(u_unsat) > u_max
     period          s           measured period of this tick (= the dt given to the law,
                                 except after a held tick: then the law gets the time
                                 since its previous step)
@@ -63,22 +63,31 @@ Services
 Faults
 ------
 No fresh ``/joint_states`` for ``stale_timeout`` s (default 5 periods), a NaN sample, or a
-fault reported by the loop: 0 V from that tick on, latched until ``~/enable`` true, ERROR on
-``/diagnostics``. Before the first sample: 0 V and WARN "waiting".
+fault reported by the loop (e.g. ``bad_dt``: a period longer than 20 control periods, the
+controller itself stalled): 0 V from that tick on, latched until ``~/enable`` true, ERROR on
+``/diagnostics`` and one error log line. Before the first sample: 0 V and WARN "waiting".
+Time during which this node itself did not run (a tick later than two periods) does not
+count against the publisher's freshness: after a stall of the whole machine the queued
+samples arrive right after the tick. When a tick finds that it stalled since the newest
+sample arrived, it holds the output for that tick instead of feeding the old angles to the
+estimator as if they were current (``held_ticks`` on ``/diagnostics``).
 
 Parameters
 ----------
 Everything of ``fjm_description/config/{plant,synergetic,pid}.yaml`` (same names), plus
 ``controller`` (synergetic | synergetic-nonadaptive | pid), ``stale_timeout`` (s),
 ``autostart`` (enable at the first valid sample), ``phase_lock`` / ``phase_offset`` (s; see
-below), ``executor`` (events | single, read-only). A change at runtime is validated in the
-parameter callback and applied at the start of the next tick; a new ``control_period``
-restarts the timer.
+below), ``realtime_priority`` (SCHED_FIFO priority, 0 = normal scheduling) and ``executor``
+(events | single), the last two read-only. A change at runtime is validated in the
+parameter callback (a bad value is refused with a reason naming the parameter, the value
+and the allowed range; the old value stays) and applied at the start of the next tick:
+gains with ``ControlLoop.set_gains`` (d_hat and the estimator state kept), PID gains with
+``set_pid``, the law with ``set_controller``; a new ``control_period`` restarts the timer.
 
 Phase lock: the latency from a sample to the voltage is the sample's age at the tick plus
 the tick itself. A free-running timer sees samples of any age in [0, period). With
 ``phase_lock`` the timer is re-started once, ``phase_offset`` after a sample arrives,
-whenever the median age of the last samples leaves [offset/2, offset + 0.5 ms]; the
+whenever the median age of the last 32 samples leaves [offset/2, offset + 0.35 ms]; the
 timer stays a plain periodic wall-clock timer between re-phasings (at most one per second).
 """
 
@@ -185,6 +194,8 @@ class SynergeticNode(Node):
         self.stale_events = self.faults = self.ticks = self.late_ticks = 0
         self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
         self.held_ticks = 0
+        self._holding = False
+        self._held = False
         self._stepped = False
         self._last_step_ns = 0
         self._period_max = 0.0
@@ -296,11 +307,15 @@ class SynergeticNode(Node):
         self._stamp = _time_s(msg.header.stamp)
         self._rx_ns = now
         self._slept_ns = 0
+        self._held = False
         self.samples += 1
         if not (math.isfinite(self._y1) and math.isfinite(self._y3)):
             self.nan_samples += 1
         if self._rephase_wanted and self.params['phase_lock']:
             self._rephase()
+        if self._holding:
+            self._holding = False
+            self._tick()
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -369,7 +384,11 @@ class SynergeticNode(Node):
     def _on_enable(self, request, response):
         if not request.data:
             self.enabled = False
+            self._autostarted = True    # the user's choice wins over autostart
             response.success, response.message = True, 'disabled: output 0 V'
+            return response
+        if self.enabled:
+            response.success, response.message = True, 'already enabled'
             return response
         if not self._fresh(time.monotonic_ns()):
             response.success = False
@@ -400,7 +419,7 @@ class SynergeticNode(Node):
             # once per fault, not per tick: the log says what the counters cannot
             age = (now - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
             self.get_logger().error(f'fault {reason}: output 0 V until ~/enable true (last sample '
-                                    f'{age * 1e3:.1f} ms ago, tick {dt * 1e3:.1f} ms after the previous one)')
+                                    f'{age * 1e3:.1f} ms ago, dt {dt * 1e3:.3f} ms)')
         self.fault = reason
         self.enabled = False
 
@@ -442,12 +461,16 @@ class SynergeticNode(Node):
         if not self.enabled:
             self._publish_idle(dt, now)
             return
-        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped:
+        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped and not self._held:
             # this node stalled since the newest sample arrived, and that sample is now old:
             # the fresh one is queued behind this tick. Feeding the old angles as the state
-            # "now" upsets the estimator, so the output is held and the law runs at the next
-            # tick with a fresh sample, over the whole time since its previous step.
+            # "now" upsets the estimator, so the output is held; the fresh sample's arrival
+            # runs the law at once, over the whole time since its previous step.
+            # (once per sample: if none comes by the next tick, the publisher is late, not
+            # queued, and the law goes on with the newest sample as after any late sample)
             self.held_ticks += 1
+            self._held = True
+            self._holding = True        # the fresh sample's arrival runs the tick at once
             self._u_pub.publish(self._u_msg)
             self._state.data[10] = dt
             self._state_pub.publish(self._state)
@@ -457,7 +480,7 @@ class SynergeticNode(Node):
         self._last_step_ns = now
         out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step)
         if out.fault:
-            self._latch(out.fault, now, dt)
+            self._latch(out.fault, now, dt_step)
             self._publish_idle(dt, now)
             return
         self._last_u = out.u
@@ -538,7 +561,11 @@ class SynergeticNode(Node):
 
 def main(args=None) -> int:
     """Run the controller until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
+        print(f'synergetic: {exc}', file=sys.stderr)
+        return 2
     stop = StopSignal()
     node = None
     try:

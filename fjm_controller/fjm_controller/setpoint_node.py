@@ -211,7 +211,11 @@ class SetpointNode(Node):
 
 def main(args=None) -> int:
     """Run the setpoint node until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter or profile."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
+        print(f'setpoint: {exc}', file=sys.stderr)
+        return 2
     stop = StopSignal()
     node = None
     try:

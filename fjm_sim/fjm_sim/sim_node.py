@@ -5,23 +5,34 @@ measured elapsed time (RK4, ``substeps`` sub-steps per nominal period) and
 publishes what the encoders read. The node only wires ROS to
 :mod:`fjm_sim.plant`, :mod:`fjm_sim.encoder` and :mod:`fjm_sim.disturbance`.
 
+Timing: sample ``k`` is due at ``start + k / rate``. Each timer callback
+integrates the plant to every sample that is due and publishes it, so a late
+wake-up (a loaded or stalled machine) delays samples but drops none (up to
+0.25 s behind; older ones are skipped and counted). With ``wait_for_command``
+(default) the plant rests at ``initial_state`` and sim time stays 0 until the
+first ``/fjm/motor_voltage`` arrives, so a disturbance cannot push the link
+away before a controller runs.
+
 Topics
 ------
 subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 1, newest wins)
-    Applied from the moment it is received (the integration splits the tick
-    at each receipt), clamped to +-``plant.u_max``; NaN is applied as 0 V.
+    Applied from the moment it is received (the integration splits at each
+    receipt), clamped to +-``plant.u_max``; NaN is applied as 0 V.
     ``command_timeout`` s after the last command the motor gets 0 V.
 publishes ``/joint_states`` (sensor_msgs/JointState)
     ``link_joint``, ``motor_joint``: position = the encoder reading (rad,
     quantised, :class:`fjm_sim.encoder.Encoder`), velocity = the backward
     difference of the published angles over ``velocity_window`` samples (rad/s,
     :class:`fjm_sim.encoder.DifferenceVelocity`; for tools, the controller
-    ignores it). Header stamp = the node clock at publication.
+    ignores it). Header stamp = when the sample was due, on the node clock (the
+    instant whose state it holds).
 publishes ``/fjm/sim/true_state`` (std_msgs/Float64MultiArray), if ``publish_true_state``
-    Fields (layout ``dim[0].label``): ``t`` (s of sim time since start),
-    ``x1`` (rad), ``x2`` (rad/s), ``x3`` (rad), ``x4`` (rad/s), ``u_applied``
-    (V, the voltage on the motor at the end of the tick), ``d`` (N*m).
-publishes ``/diagnostics`` at 1 Hz: commands received, timeouts, applied voltage.
+    One per ``/joint_states`` sample. Fields (``layout.dim[0].label``, comma-separated):
+    ``t`` (s of sim time since the first command), ``x1`` (rad), ``x2`` (rad/s),
+    ``x3`` (rad), ``x4`` (rad/s), ``u_applied`` (V, the voltage on the motor at that
+    instant), ``d`` (N*m).
+publishes ``/diagnostics`` at 1 Hz: commands received, NaN commands, command timeouts,
+    applied voltage, samples, missed samples, worst wake-up delay.
 
 Parameters
 ----------
@@ -29,11 +40,14 @@ Parameters
 ``fjm_description/config/plant.yaml`` (``--params-file`` loads it); ``rate``
 (Hz), ``substeps``, ``command_timeout`` (s); ``disturbance.kind`` (constant |
 step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
-``.before``, ``.after`` (step: s, N*m), ``.amplitude``, ``.omega``, ``.phase``,
-``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb`` (N*m),
-``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2, x3,
-x4] (read-only); ``publish_true_state``; ``velocity_window``. Changes at runtime
-are validated and take effect at the next tick.
+``.before``, ``.after`` (step: s of sim time, N*m), ``.amplitude``, ``.omega``,
+``.phase``, ``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb``
+(N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
+x3, x4]; ``wait_for_command``; ``publish_true_state``; ``velocity_window``;
+``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
+validated (a bad value is refused with the allowed range) and take effect at the
+next tick; ``initial_state``, ``wait_for_command``, ``realtime_priority`` and
+``executor`` are read-only.
 """
 
 from __future__ import annotations
@@ -327,7 +341,11 @@ class SimNode(Node):
 
 def main(args=None) -> int:
     """Run the sim until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
+        print(f'sim: {exc}', file=sys.stderr)
+        return 2
     stop = StopSignal()
     node = None
     try:

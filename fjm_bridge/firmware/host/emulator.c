@@ -106,6 +106,7 @@ static uint32_t g_ticks;
 /* counters */
 static unsigned long g_tx_lost, g_tx_bytes, g_rx_bytes, g_tx_corrupted, g_tx_dropped_bytes;
 static uint32_t g_wd_trips_seen;
+static int64_t g_tick_late_ns; /* how late the current tick runs behind its schedule (host freezes) */
 
 static unsigned long long g_rng;
 
@@ -369,8 +370,9 @@ static void check_watchdog_event(void)
     if (FW.stats.watchdog_trips != g_wd_trips_seen) {
         uint32_t now_us = mcu_us(mono_ns());
         g_wd_trips_seen = FW.stats.watchdog_trips;
-        event("EVENT watchdog t_us=%u last_cmd_us=%u off_after_ms=%.3f trips=%u", now_us, FW.last_cmd_us,
-              (double)(uint32_t)(now_us - FW.last_cmd_us) / 1000.0, FW.stats.watchdog_trips);
+        event("EVENT watchdog t_us=%u last_cmd_us=%u off_after_ms=%.3f tick_late_ms=%.3f trips=%u", now_us,
+              FW.last_cmd_us, (double)(uint32_t)(now_us - FW.last_cmd_us) / 1000.0, (double)g_tick_late_ns / 1e6,
+              FW.stats.watchdog_trips);
     }
 }
 
@@ -639,11 +641,14 @@ int main(int argc, char **argv)
             event("EVENT reconnect pty=%s", g_pty);
         }
         if (now >= next_tick) {
+            g_tick_late_ns = now - next_tick;
             do_tick(now);
+            g_tick_late_ns = 0;
             next_tick += period_ns;
-            /* A late tick is caught up (the MCU's timer does not drift); more than
-             * 50 ms behind (the host was suspended), the missed ticks are skipped. */
-            if (now - next_tick > 50000000LL) {
+            /* A late tick is caught up (the MCU's timer does not drift): this host
+             * (a VM) freezes for up to ~0.1 s at times. More than 250 ms behind (the
+             * host was suspended), the missed ticks are skipped. */
+            if (now - next_tick > 250000000LL) {
                 next_tick = now + period_ns;
             }
         }
