@@ -16,7 +16,7 @@ import serial
 
 from fjm_bridge import protocol as p
 from fjm_bridge.emulator import firmware_dir
-from fjm_bridge.testing import EmulatorProcess, parse_kv
+from fjm_bridge.testing import EmulatorProcess, FreezeMonitor, parse_kv
 from fjm_description.config import load_plant_config
 
 FIRMWARE = firmware_dir()
@@ -121,12 +121,22 @@ def test_the_plant_is_held_at_rest_and_moves_under_a_command(emulator):
 
 
 def test_watchdog_stops_the_motor_within_50_ms_of_the_last_command(emulator):
-    emu = emulator()
-    host = Host(emu.link)
-    host.read_for(0.3, volts=6.0)
-    ev = parse_kv(emu.wait_for('EVENT watchdog', timeout=2.0))   # commands stopped: the MCU cuts the output
-    # 50 ms on the MCU's clock; a freeze of this machine can only make the emulator's tick late
-    assert 0.0 < ev['off_after_ms'] - ev['tick_late_ms'] <= 50.0, ev
+    # 50 ms on the MCU's clock, which in the emulator is this host's: a freeze of the whole
+    # machine (a VM; FreezeMonitor, SCHED_FIFO) inside the window lengthens it. Such an attempt
+    # is run again, up to 3; an attempt without a freeze must meet the bound.
+    tries = []
+    for _ in range(3):
+        emu = emulator()
+        host = Host(emu.link)
+        with FreezeMonitor(0.003) as monitor:
+            host.read_for(0.3, volts=6.0)
+            ev = parse_kv(emu.wait_for('EVENT watchdog', timeout=2.0))   # commands stopped: the MCU cuts the output
+        tries.append((ev, monitor.longest()))
+        if 0.0 < ev['off_after_ms'] - ev['tick_late_ms'] <= 50.0 or monitor.longest() < 0.003:
+            break
+        host.close()
+        emu.stop()
+    assert 0.0 < ev['off_after_ms'] - ev['tick_late_ms'] <= 50.0, tries
     msgs = host.read_for(0.1)
     after = [x for x in states(msgs) if x.t_us >= ev['t_us']]   # older frames were still in the pty buffer
     assert after and all(x.watchdog and not x.enabled and x.u_mv == 0 for x in after)

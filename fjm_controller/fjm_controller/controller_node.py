@@ -195,7 +195,7 @@ class SynergeticNode(Node):
         self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
         self.held_ticks = 0
         self._holding = False
-        self._held = False
+        self._held_since = None     # first tick held for the newest sample (monotonic ns)
         self._stepped = False
         self._last_step_ns = 0
         self._period_max = 0.0
@@ -307,7 +307,7 @@ class SynergeticNode(Node):
         self._stamp = _time_s(msg.header.stamp)
         self._rx_ns = now
         self._slept_ns = 0
-        self._held = False
+        self._held_since = None
         self.samples += 1
         if not (math.isfinite(self._y1) and math.isfinite(self._y3)):
             self.nan_samples += 1
@@ -461,15 +461,18 @@ class SynergeticNode(Node):
         if not self.enabled:
             self._publish_idle(dt, now)
             return
-        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped and not self._held:
+        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped \
+                and (self._held_since is None or now - self._held_since < self._period_ns):
             # this node stalled since the newest sample arrived, and that sample is now old:
             # the fresh one is queued behind this tick. Feeding the old angles as the state
             # "now" upsets the estimator, so the output is held; the fresh sample's arrival
             # runs the law at once, over the whole time since its previous step.
-            # (once per sample: if none comes by the next tick, the publisher is late, not
-            # queued, and the law goes on with the newest sample as after any late sample)
+            # (for one period at most: a timer that missed ticks fires again at once, but if no
+            # sample comes within a period the publisher is late, not queued, and the law goes
+            # on with the newest sample, as after any late sample)
             self.held_ticks += 1
-            self._held = True
+            if self._held_since is None:
+                self._held_since = now
             self._holding = True        # the fresh sample's arrival runs the tick at once
             self._u_pub.publish(self._u_msg)
             self._state.data[10] = dt

@@ -18,6 +18,9 @@ to the plain modules. The API is kept stable for every node:
   layout of ``/fjm/controller_state`` and ``/fjm/sim/true_state``.
 * :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
   an executor and SIGINT/SIGTERM handling so a stopped node exits 0.
+* :func:`set_realtime_priority` -- SCHED_FIFO for every thread of the node, if allowed.
+* :func:`unknown_overrides` -- ``-p`` names a node does not have (to warn about typos).
+* :class:`ParamSpec`, :func:`validation_message` -- a node's own parameters.
 
 Importing this module sets ``OPENBLAS_NUM_THREADS=1`` unless already set: a node imports
 it before numpy, and OpenBLAS worker threads busy-wait after every small matrix product --
@@ -493,7 +496,10 @@ def spin_until_stopped(executor, stop: StopSignal, poll: float = 0.1) -> None:
     """Spin ``executor`` until ``stop`` has seen a signal or the context is shut down.
 
     ``spin_once`` with a short timeout lets the Python signal handler run between
-    callbacks (it cannot run while the executor waits in C).
+    callbacks (it cannot run while the executor waits in C). Measured with this rclpy:
+    ``EventsExecutor.spin_until_future_complete`` on a future completed by the signal
+    handler, and ``spin()`` with an exception raised from it, both never return and
+    busy-loop a core; this loop costs about 7 % of a core with a 400 Hz timer.
     """
     context = executor.context
     while not stop and context.ok():
