@@ -223,7 +223,7 @@ def procs(tmp_path):
 def skip_if_stalled(state_messages: Iterable) -> None:
     """Skip the test if the controller latched ``bad_dt`` in these ``/fjm/controller_state`` messages.
 
-    ControlLoop refuses a period longer than 20 control periods (50 ms): the machine stalled
+    ControlLoop refuses a period longer than ControlLoop.MAX_DT (0.25 s): the machine stalled
     the controller, which then outputs 0 V until re-enabled -- by design. A shared VM does
     that now and then; the run then shows nothing about what the test checks.
     """

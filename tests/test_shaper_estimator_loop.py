@@ -47,7 +47,7 @@ def test_a_raw_step_becomes_a_smooth_move_within_the_limits(goal, start):
     after = ts >= duration + DT
     np.testing.assert_allclose(out[after, 0], goal, atol=1e-9)
     np.testing.assert_allclose(out[after, 1:], 0.0, atol=1e-9)
-    assert abs(out[ts < 0.9 * duration, 0][-1] - goal) > 1e-4  # and not before
+    assert abs(out[ts < 0.8 * duration, 0][-1] - goal) > 1e-3 * abs(goal - start)  # and not before
 
 
 def test_shaped_reference_derivatives_are_consistent():
@@ -196,3 +196,40 @@ def test_not_a_parameter_file(tmp_path):
 def test_config_dataclasses_are_immutable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         PlantConfig().k = 3.0
+
+
+@pytest.mark.parametrize('stall', [0.03, 0.1, 0.2])
+def test_loop_rides_through_a_stall_of_the_machine(stall):
+    """The loop misses ticks for `stall` s while the sim applies the last command, then 0 V after its
+    50 ms timeout: the loop resumes without a fault and the link returns to the setpoint."""
+    p = PlantConfig()
+    plant = Plant(p, disturbance=lambda t: 50.0)
+    e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
+    loop = ControlLoop(p, SynergeticConfig())
+    loop.reset(0.0, 0.0)
+    ref = ReferenceSample(math.pi / 2)
+    dt, t, u = DT, 0.0, 0.0
+    worst = 0.0
+    while t < 5.0:
+        if abs(t - 2.0) < DT / 2:  # the stall, at rest at pi/2
+            plant.step(u, min(stall, 0.05))
+            if stall > 0.05:
+                plant.step(0.0, stall - 0.05)
+            dt, t = stall + DT, t + stall
+        out = loop.step(e1.measure(plant.x[0]), e3.measure(plant.x[2]), ref, dt)
+        assert out.fault == ''
+        u = out.u
+        plant.step(u, DT)
+        t += DT
+        dt = DT
+        if t > 2.0:
+            worst = max(worst, abs(plant.x[0] - math.pi / 2))
+    assert abs(plant.x[0] - math.pi / 2) < 2 * 2 * math.pi / 4000
+    # bounded: d = 50 N*m swings the unpowered motor by about 0.56 rad in a 0.15 s cut (0.2 s stall)
+    assert worst < (1.0 if stall > 0.05 else 0.05)
+
+
+def test_a_stall_beyond_max_dt_is_a_fault():
+    loop = ControlLoop(PlantConfig(), SynergeticConfig())
+    loop.reset(0.0, 0.0)
+    assert loop.step(0.0, 0.0, ReferenceSample(0.0), ControlLoop.MAX_DT * 1.01).fault == 'bad_dt'

@@ -49,16 +49,13 @@ import threading
 import time
 from collections import deque
 
-from fjm_description.config import ConfigError, Range
-from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec, StopSignal,
-                                        attach_parameter_validation, declare_parameters, joint_state_msg,
-                                        make_executor, set_realtime_priority, spin_until_stopped,
+from fjm_description.config import Range
+from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec,
+                                        attach_parameter_validation, declare_parameters, joint_state_msg, run_node,
                                         unknown_overrides)
 from fjm_sim.encoder import Encoder
 
-import rclpy
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -327,26 +324,7 @@ class BridgeNode(Node):
 def main(args=None) -> int:
     """Run the bridge until SIGINT/SIGTERM (exit 0: motor disabled), 2 on a bad parameter."""
     sys.setswitchinterval(0.0005)   # the serial reader thread gets the GIL within 0.5 ms
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopSignal()
-    node = None
-    try:
-        node = BridgeNode()
-        executor = make_executor(node.params['executor'])
-        executor.add_node(node)
-        node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
-        spin_until_stopped(executor, stop)
-        return 0
-    except ConfigError as exc:
-        print(f'serial_bridge: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('serial_bridge', BridgeNode, args, on_stop=BridgeNode.shutdown)
 
 
 if __name__ == '__main__':

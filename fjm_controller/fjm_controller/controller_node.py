@@ -63,7 +63,7 @@ Services
 Faults
 ------
 No fresh ``/joint_states`` for ``stale_timeout`` s (default 5 periods), a NaN sample, or a
-fault reported by the loop (e.g. ``bad_dt``: a period longer than 20 control periods, the
+fault reported by the loop (e.g. ``bad_dt``: a period longer than 0.25 s, the
 controller itself stalled): 0 V from that tick on, latched until ``~/enable`` true, ERROR on
 ``/diagnostics`` and one error log line. Before the first sample: 0 V and WARN "waiting".
 Time during which this node itself did not run (a tick later than two periods) does not
@@ -100,17 +100,14 @@ import time
 
 from fjm_description.config import (ConfigError, Range, default_parameters, pid_from_parameters,
                                     plant_from_parameters, synergetic_from_parameters)
-from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS,
-                                        RELIABLE_INPUT_QOS, Diagnostics, ParamSpec, StopSignal,
-                                        attach_parameter_validation, declare_parameters, labelled_array,
-                                        make_executor, set_realtime_priority, spin_until_stopped, unknown_overrides)
+from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS, RELIABLE_INPUT_QOS,
+                                        Diagnostics, ParamSpec, attach_parameter_validation, declare_parameters,
+                                        labelled_array, run_node, unknown_overrides)
 from fjm_controller.loop import CONTROLLERS, ControlLoop
 from fjm_controller.trajectories import PointTrajectory, ReferenceSample
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
@@ -564,33 +561,7 @@ class SynergeticNode(Node):
 
 def main(args=None) -> int:
     """Run the controller until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
-        print(f'synergetic: {exc}', file=sys.stderr)
-        return 2
-    stop = StopSignal()
-    node = None
-    try:
-        node = SynergeticNode()
-        executor = make_executor(node.params['executor'])
-        executor.add_node(node)
-        node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
-        spin_until_stopped(executor, stop)
-        return 0
-    except ConfigError as exc:
-        print(f'synergetic: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        if node is not None:
-            try:
-                node.publish_zero()
-            except Exception:   # context already gone
-                pass
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('synergetic', SynergeticNode, args, on_stop=SynergeticNode.publish_zero)
 
 
 if __name__ == '__main__':

@@ -67,10 +67,10 @@ class ControlLoop:
         self.set_controller(controller)
         self.reset(0.0, 0.0)
 
-    @property
-    def max_dt(self) -> float:
-        """Longest period accepted (s): 20 control periods, the 50 ms command timeout at 400 Hz."""
-        return 20.0 * self.gains.control_period
+    #: s: the sim and the MCU cut the motor to 0 V this long after the last command
+    ACTUATOR_TIMEOUT = 0.05
+    #: s: a longer period is a fault (the loop stalled for good; the sim catches up at most 0.25 s)
+    MAX_DT = 0.25
 
     # -- configuration, applied between ticks ---------------------------------------------
     def set_controller(self, name: str) -> None:
@@ -145,8 +145,9 @@ class ControlLoop:
         ----------
         link_angle, motor_angle : measured angles, rad (encoder readings)
         reference : raw setpoint sample (x_sp and up to four derivatives)
-        dt : s since the previous step (the measured period); more than :attr:`max_dt`
-            is a fault (the loop stalled)
+        dt : s since the previous step (the measured period). Longer than
+            :attr:`ACTUATOR_TIMEOUT` is a stall the loop rides through; longer than
+            :attr:`MAX_DT` is a fault
         exact_state : true state, used only with the 'exact' estimator
         """
         try:
@@ -157,9 +158,7 @@ class ControlLoop:
     def _step(self, y1, y3, reference, dt, exact_state) -> LoopOutput:
         if not (math.isfinite(y1) and math.isfinite(y3)):
             return self._fault('nan_measurement')
-        # a period far beyond the nominal one means the loop stalled: the actuator side has
-        # timed out to 0 V meanwhile, so the estimate and the law's state no longer hold
-        if not (math.isfinite(dt) and 0.0 < dt <= self.max_dt):
+        if not (math.isfinite(dt) and 0.0 < dt <= self.MAX_DT):
             return self._fault('bad_dt')
         ref = reference if isinstance(reference, ReferenceSample) else ReferenceSample(*reference)
         if not ref.is_finite():
@@ -168,15 +167,26 @@ class ControlLoop:
             if not all(math.isfinite(v) for v in exact_state):
                 return self._fault('nan_measurement')
             x = self.estimator.update_exact(exact_state)
+        elif dt > self.ACTUATOR_TIMEOUT and hasattr(self.estimator, 'predict'):
+            # the loop stalled (a loaded machine): the actuator applied the last command until
+            # its timeout, then 0 V; the estimate follows what the motor really got
+            self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
+            x = self.estimator.update(y1, y3, 0.0, dt - self.ACTUATOR_TIMEOUT)
+            # the link has drifted off the reference meanwhile: merge back from where it is,
+            # as after a setpoint jump, instead of asking for the whole error at once
+            self.shaper.restart(ReferenceSample(x[0], x[1]))
         else:
             x = self.estimator.update(y1, y3, self._u_prev, dt)
         self._x_hat = x
         self._t += dt
         shaped = self.shaper.update(ref, self._t)
+        # integrators (d_hat, the PID's) advance by at most 4 periods after a stall: the law's
+        # state was not in the loop meanwhile
+        dt_int = min(dt, 4.0 * self.gains.control_period)
         if self.controller == 'pid':
-            out = self.pid.update(x, shaped, dt)
+            out = self.pid.update(x, shaped, dt_int)
         else:
-            out = self.law.update(x, shaped, dt)
+            out = self.law.update(x, shaped, dt_int)
         if out.fault:
             return self._fault(out.fault, x, shaped)
         self._u_prev = out.u

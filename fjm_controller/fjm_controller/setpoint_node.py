@@ -36,17 +36,14 @@ from pathlib import Path
 import yaml
 
 from fjm_description.config import ConfigError, Range
-from fjm_description.ros_common import (LINK_JOINT, PUBLISHER_QOS, Diagnostics, ParamSpec, StopSignal,
-                                        attach_parameter_validation, declare_parameters, make_executor,
-                                        spin_until_stopped, unknown_overrides)
+from fjm_description.ros_common import (LINK_JOINT, PUBLISHER_QOS, Diagnostics, ParamSpec,
+                                        attach_parameter_validation, declare_parameters, run_node, unknown_overrides)
 from fjm_controller.trajectories import (Constant, PointTrajectory, SmoothStepSequence, paper_case1,
                                          paper_case2, trajectory_from_spec)
 
 from builtin_interfaces.msg import Duration
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 PROFILES = ('paper-step', 'paper-cosine', 'smooth-steps', 'constant', 'yaml')
@@ -211,28 +208,7 @@ class SetpointNode(Node):
 
 def main(args=None) -> int:
     """Run the setpoint node until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter or profile."""
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
-        print(f'setpoint: {exc}', file=sys.stderr)
-        return 2
-    stop = StopSignal()
-    node = None
-    try:
-        node = SetpointNode()
-        executor = make_executor(node.params['executor'])
-        executor.add_node(node)
-        spin_until_stopped(executor, stop)
-        return 0
-    except ConfigError as exc:
-        print(f'setpoint: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('setpoint', SetpointNode, args)
 
 
 if __name__ == '__main__':

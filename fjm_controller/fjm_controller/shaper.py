@@ -50,11 +50,15 @@ class ReferenceShaper:
 
     def reset(self, position: float) -> None:
         """Start at rest at ``position`` (rad): the first reference merges from here."""
-        self._start = ReferenceSample(float(position))
+        self.restart(ReferenceSample(float(position)))
+        self._t = 0.0
+
+    def restart(self, start: ReferenceSample) -> None:
+        """Merge from ``start`` (rad, rad/s, ...) at the next update, e.g. the link's estimated state."""
+        self._start = ReferenceSample(*start)
         self._last_raw: ReferenceSample | None = None
         self._plan: Polynomial | None = None
         self._plan_t0 = 0.0
-        self._t = 0.0
 
     def duration_for(self, jump: float) -> float:
         """Merge duration (s) for a position jump of ``jump`` rad, eq.-free: the limits of the config."""

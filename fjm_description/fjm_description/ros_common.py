@@ -17,7 +17,8 @@ to the plain modules. The API is kept stable for every node:
 * :func:`labelled_array`, :func:`array_fields` -- the labelled ``Float64MultiArray``
   layout of ``/fjm/controller_state`` and ``/fjm/sim/true_state``.
 * :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
-  an executor and SIGINT/SIGTERM handling so a stopped node exits 0.
+  an executor and SIGINT/SIGTERM handling so a stopped node exits 0;
+  :func:`run_node` -- the ``main`` of every node, built on them.
 * :func:`set_realtime_priority` -- SCHED_FIFO for every thread of the node, if allowed.
 * :func:`unknown_overrides` -- ``-p`` names a node does not have (to warn about typos).
 * :class:`ParamSpec`, :func:`validation_message` -- a node's own parameters.
@@ -506,10 +507,53 @@ def spin_until_stopped(executor, stop: StopSignal, poll: float = 0.1) -> None:
         executor.spin_once(timeout_sec=poll)
 
 
+def run_node(name: str, make_node: Callable[[], Any], args=None,
+             on_stop: Optional[Callable[[Any], None]] = None) -> int:
+    """The ``main`` of every fjm node: run ``make_node()`` until SIGINT/SIGTERM.
+
+    Returns the exit status: 0 when stopped by a signal, 2 on malformed ``--ros-args`` or a
+    bad parameter (:class:`ConfigError`, printed as ``name: reason``). The node's
+    ``params['executor']`` picks the executor and ``params['realtime_priority']``, where the
+    node has it, the SCHED_FIFO priority. ``on_stop(node)`` runs before the node is
+    destroyed, while the context is still valid (e.g. the controller's last 0 V).
+    """
+    import sys
+    from rclpy.signals import SignalHandlerOptions
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
+        print(f'{name}: {exc}', file=sys.stderr)
+        return 2
+    stop = StopSignal()
+    node = None
+    try:
+        node = make_node()
+        executor = make_executor(node.params['executor'])
+        executor.add_node(node)
+        if 'realtime_priority' in node.params:
+            node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
+        spin_until_stopped(executor, stop)
+        return 0
+    except ConfigError as exc:
+        print(f'{name}: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if node is not None:
+            if on_stop is not None:
+                try:
+                    on_stop(node)
+                except Exception as exc:  # the context may already be gone
+                    print(f'{name}: on stop: {exc}', file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
 __all__ = [
     'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
     'PUBLISHER_QOS', 'LATEST_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
     'attach_parameter_validation', 'Diagnostics', 'make_executor', 'set_realtime_priority', 'StopSignal',
-    'spin_until_stopped',
+    'spin_until_stopped', 'run_node',
 ]

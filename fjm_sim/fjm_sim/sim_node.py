@@ -57,18 +57,15 @@ import sys
 import time
 
 from fjm_description.config import ConfigError, Range, plant_from_parameters
-from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec, StopSignal,
+from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
-                                        labelled_array, make_executor, set_realtime_priority, spin_until_stopped,
-                                        unknown_overrides)
+                                        labelled_array, run_node, unknown_overrides)
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
 from fjm_sim.plant import Friction, Plant, clamp
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -341,29 +338,7 @@ class SimNode(Node):
 
 def main(args=None) -> int:
     """Run the sim until SIGINT/SIGTERM; exit 0 when stopped, 2 on a bad parameter."""
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
-        print(f'sim: {exc}', file=sys.stderr)
-        return 2
-    stop = StopSignal()
-    node = None
-    try:
-        node = SimNode()
-        executor = make_executor(node.params['executor'])
-        executor.add_node(node)
-        node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
-        spin_until_stopped(executor, stop)
-        return 0
-    except ConfigError as exc:
-        print(f'sim: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('sim', SimNode, args)
 
 
 if __name__ == '__main__':
