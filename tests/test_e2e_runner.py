@@ -24,6 +24,7 @@ pytest.importorskip('rclpy')
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
+from fjm_bridge.testing import FreezeMonitor  # noqa: E402
 from fjm_controller.recorder import CONTRACT_TOPICS  # noqa: E402
 
 RUN = Path(sys.executable).parent / 'fjm-run'
@@ -49,29 +50,47 @@ def _kill_left_over(out: Path) -> None:
             pass
 
 
-@pytest.fixture(scope='module')
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp('e2e') / 'run'
+def _run_once(out: Path) -> dict:
     cmd = [str(RUN), '--scenario', 'paper-step', '--duration', str(DURATION), '--disturbance', str(D),
            '--out', str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    try:
-        stdout, _ = proc.communicate(timeout=170)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)  # the runner stops its nodes and closes the bag
+    with FreezeMonitor(0.003) as monitor:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
         try:
-            stdout, _ = proc.communicate(timeout=30)
+            stdout, _ = proc.communicate(timeout=170)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            stdout, _ = proc.communicate()
-        pytest.fail(f'fjm-run did not finish in time:\n{stdout}')
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        _kill_left_over(out)
-    return {'rc': proc.returncode, 'stdout': stdout, 'out': out}
+            proc.send_signal(signal.SIGINT)  # the runner stops its nodes and closes the bag
+            try:
+                stdout, _ = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                stdout, _ = proc.communicate()
+            pytest.fail(f'fjm-run did not finish in time:\n{stdout}')
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            _kill_left_over(out)
+    return {'rc': proc.returncode, 'stdout': stdout, 'out': out, 'freezes': monitor.freezes}
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory):
+    """One runner run; run again (up to 3) only while a failed run was hit by a freeze of the machine.
+
+    This VM freezes on both cores for 2-100 ms about twice a second (FreezeMonitor, a SCHED_FIFO
+    loop). A freeze longer than the controller's limits makes it latch a fault, by design; such a
+    run says nothing about the stack. A run without a freeze over 20 ms must pass.
+    """
+    tries = []
+    for i in range(3):
+        res = _run_once(tmp_path_factory.mktemp('e2e') / 'run')
+        tries.append(res)
+        longest = max((b - a for a, b in res['freezes']), default=0.0)
+        if res['rc'] == 0 or longest < 0.02:
+            break
+    res['attempts'] = [(r['rc'], round(max((b - a for a, b in r['freezes']), default=0.0), 3)) for r in tries]
+    return res
 
 
 @pytest.fixture(scope='module')
@@ -84,7 +103,7 @@ def bag(run):
         types = {c.topic: c.msgtype for c in reader.connections}
         for conn, t, raw in reader.messages():
             msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
-    return {'types': types, 'msgs': msgs}
+    return {'types': types, 'msgs': msgs, 'freezes': run['freezes']}
 
 
 def _log_tails(run) -> str:
@@ -96,7 +115,7 @@ def _log_tails(run) -> str:
 
 
 def test_runner_exits_cleanly_and_says_where_things_are(run):
-    assert run['rc'] == 0, run['stdout'] + '\n' + _log_tails(run)
+    assert run['rc'] == 0, f"attempts (rc, longest freeze s): {run['attempts']}\n" + run['stdout'] + '\n' + _log_tails(run)
     out = run['out']
     assert str(out / 'bag') in run['stdout']
     assert str(out / 'report') in run['stdout']
@@ -145,7 +164,14 @@ def test_rates_hold_400_hz_over_the_run(bag, topic):
     t0, t1 = _window(bag)
     n = sum(1 for t, _ in bag['msgs'][topic] if t0 <= t < t1)
     expected = RATE * DURATION
-    assert abs(n - expected) <= 0.03 * expected, f'{topic}: {n} messages in {DURATION} s, expected {expected:.0f}'
+    # The sim publishes every sample, late if need be; a wall-clock timer cannot tick while the
+    # whole machine is frozen (FreezeMonitor), so the controller's 400 Hz is counted over the
+    # time the machine ran.
+    frozen = sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in bag['freezes']) if topic != '/joint_states' else 0.0
+    running = RATE * (DURATION - frozen)
+    assert n <= 1.03 * expected, f'{topic}: {n} messages in {DURATION} s, expected {expected:.0f}'
+    assert n >= 0.97 * running, (f'{topic}: {n} messages in {DURATION} s ({frozen * 1e3:.0f} ms of it frozen), '
+                                 f'expected {running:.0f}')
 
 
 def test_a_node_that_crashes_makes_the_runner_fail_and_nothing_is_left_running(tmp_path):

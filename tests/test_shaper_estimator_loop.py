@@ -198,31 +198,32 @@ def test_config_dataclasses_are_immutable():
         PlantConfig().k = 3.0
 
 
-@pytest.mark.parametrize('stall', [0.03, 0.1, 0.2])
-def test_loop_rides_through_a_stall_of_the_machine(stall):
-    """The loop misses ticks for `stall` s while the sim applies the last command, then 0 V after its
-    50 ms timeout: the loop resumes without a fault and the link returns to the setpoint."""
+@pytest.mark.parametrize('stall, t_stall', [(0.03, 2.0), (0.1, 2.0), (0.2, 2.0), (0.06, 0.3), (0.09, 0.3)])
+def test_loop_rides_through_a_stall_of_the_machine(stall, t_stall):
+    """The loop misses ticks for `stall` s (at rest, or in the middle of the move) while the sim
+    applies the last command, then 0 V after its 50 ms timeout: the loop resumes without a fault
+    and the link returns to the setpoint."""
     p = PlantConfig()
     plant = Plant(p, disturbance=lambda t: 50.0)
     e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
     loop = ControlLoop(p, SynergeticConfig())
     loop.reset(0.0, 0.0)
-    ref = ReferenceSample(math.pi / 2)
+    traj = StepSequence([(0.0, math.pi / 2)])
     dt, t, u = DT, 0.0, 0.0
     worst = 0.0
     while t < 5.0:
-        if abs(t - 2.0) < DT / 2:  # the stall, at rest at pi/2
+        if abs(t - t_stall) < DT / 2:  # the stall
             plant.step(u, min(stall, 0.05))
             if stall > 0.05:
                 plant.step(0.0, stall - 0.05)
             dt, t = stall + DT, t + stall
-        out = loop.step(e1.measure(plant.x[0]), e3.measure(plant.x[2]), ref, dt)
+        out = loop.step(e1.measure(plant.x[0]), e3.measure(plant.x[2]), traj.sample(t), dt)
         assert out.fault == ''
         u = out.u
         plant.step(u, DT)
         t += DT
         dt = DT
-        if t > 2.0:
+        if t > max(t_stall, 1.0):
             worst = max(worst, abs(plant.x[0] - math.pi / 2))
     assert abs(plant.x[0] - math.pi / 2) < 2 * 2 * math.pi / 4000
     # bounded: d = 50 N*m swings the unpowered motor by about 0.56 rad in a 0.15 s cut (0.2 s stall)

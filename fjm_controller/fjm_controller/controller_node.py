@@ -62,7 +62,8 @@ Services
 
 Faults
 ------
-No fresh ``/joint_states`` for ``stale_timeout`` s (default 5 periods), a NaN sample, or a
+No fresh ``/joint_states`` for ``stale_timeout`` s (default 50 ms, the command timeout of the
+sim and the MCU: a shared VM stalls processes for tens of ms), a NaN sample, or a
 fault reported by the loop (e.g. ``bad_dt``: a period longer than 0.25 s, the
 controller itself stalled): 0 V from that tick on, latched until ``~/enable`` true, ERROR on
 ``/diagnostics`` and one error log line. Before the first sample: 0 V and WARN "waiting".
@@ -126,7 +127,7 @@ OTHER_FAULT = 6
 CONTROLLER_PARAMETERS = {
     'controller': ParamSpec('synergetic', Range(choices=CONTROLLERS),
                             'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12) or pid'),
-    'stale_timeout': ParamSpec(0.0125, Range(0.0, 10.0, low_open=True),
+    'stale_timeout': ParamSpec(0.05, Range(0.0, 10.0, low_open=True),
                                'fault when no /joint_states sample came for this long, s'),
     'autostart': ParamSpec(True, None, 'enable at the first valid /joint_states sample'),
     'phase_lock': ParamSpec(True, None, 'start the timer phase_offset after a sample arrives'),

@@ -71,6 +71,8 @@ class ControlLoop:
     ACTUATOR_TIMEOUT = 0.05
     #: s: a longer period is a fault (the loop stalled for good; the sim catches up at most 0.25 s)
     MAX_DT = 0.25
+    #: rad: after a stall, a link this far off the reference merges back through the shaper
+    REJOIN_ERROR = 0.05
 
     # -- configuration, applied between ticks ---------------------------------------------
     def set_controller(self, name: str) -> None:
@@ -122,6 +124,7 @@ class ControlLoop:
         self.pid.reset()
         self._u_prev = 0.0
         self._t = 0.0
+        self._stalled = False
         self._x_hat = (link_angle, 0.0, motor_angle, 0.0)
 
     def reset_adaptation(self) -> None:
@@ -172,13 +175,14 @@ class ControlLoop:
             # its timeout, then 0 V; the estimate follows what the motor really got
             self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
             x = self.estimator.update(y1, y3, 0.0, dt - self.ACTUATOR_TIMEOUT)
-            # the link has drifted off the reference meanwhile: merge back from where it is,
-            # as after a setpoint jump, instead of asking for the whole error at once
-            self.shaper.restart(ReferenceSample(x[0], x[1]))
+            self._stalled = True
         else:
             x = self.estimator.update(y1, y3, self._u_prev, dt)
         self._x_hat = x
         self._t += dt
+        if self._stalled:
+            self._stalled = False
+            self._rejoin(x)
         shaped = self.shaper.update(ref, self._t)
         # integrators (d_hat, the PID's) advance by at most 4 periods after a stall: the law's
         # state was not in the loop meanwhile
@@ -192,6 +196,20 @@ class ControlLoop:
         self._u_prev = out.u
         return LoopOutput(out.u, out.u_unsat, out.saturated, out.psi1, out.psi2, out.psi3,
                           out.phi1, out.phi2, out.d_hat, x[0] - shaped[0], x, shaped, '')
+
+    def _rejoin(self, x: tuple) -> None:
+        """After a stall, merge back from the link's state if it drifted far off the reference.
+
+        Asking the law for a large error at once saturates it (the reason for the shaper); a
+        small one is left to the law, since replanning in the middle of a move changes the
+        reference's acceleration under the law's feet (measured: worse).
+        """
+        p = self.plant
+        last = self.shaper.last
+        if last is None or abs(x[0] - last[0]) < self.REJOIN_ERROR:
+            return
+        accel = (p.k * (x[2] - x[0]) - p.mgl * math.sin(x[0])) / p.I   # eq. (7), link line
+        self.shaper.restart(ReferenceSample(x[0], x[1], accel))
 
     def _fault(self, why: str, x: Optional[tuple] = None, ref: ReferenceSample = _ZERO_REF) -> LoopOutput:
         self._u_prev = 0.0

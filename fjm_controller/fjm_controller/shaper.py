@@ -59,6 +59,8 @@ class ReferenceShaper:
         self._last_raw: ReferenceSample | None = None
         self._plan: Polynomial | None = None
         self._plan_t0 = 0.0
+        #: the last shaped sample (None before the first update after a (re)start)
+        self.last: ReferenceSample | None = None
 
     def duration_for(self, jump: float) -> float:
         """Merge duration (s) for a position jump of ``jump`` rad, eq.-free: the limits of the config."""
@@ -76,6 +78,7 @@ class ReferenceShaper:
     def update(self, raw: ReferenceSample, t: float) -> ReferenceSample:
         """Shaped reference at time ``t`` (s) for the raw reference sample ``raw`` at that time."""
         if not self.cfg.enabled:
+            self.last = raw
             return raw
         c = self._correction(t)
         if self._last_raw is None:
@@ -93,7 +96,8 @@ class ReferenceShaper:
             self._plan_t0 = t
             c = c0
         self._last_raw, self._t = raw, t
-        return ReferenceSample(raw[0] + c[0], raw[1] + c[1], raw[2] + c[2], raw[3] + c[3], raw[4] + c[4])
+        self.last = ReferenceSample(raw[0] + c[0], raw[1] + c[1], raw[2] + c[2], raw[3] + c[3], raw[4] + c[4])
+        return self.last
 
     def _correction(self, t: float) -> tuple:
         plan = self._plan
