@@ -237,6 +237,36 @@ def skip_if_stalled(state_messages: Iterable) -> None:
         pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
 
 
+def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 30.0,
+                       node: str = '/synergetic', attempts: int = 5) -> None:
+    """Wait until the controller drives the motor; re-enable it after a start-up fault.
+
+    While a stack comes up on this 2-core machine, a start-up stall can starve the controller
+    of ``/joint_states`` for its stale timeout; it then latches a fault and holds 0 V until
+    ``~/enable`` (by design). Before a test sends its first reference the plant rests, so
+    re-enabling there is what a user would do, and what ``fjm-run`` does. A fault after that
+    still fails the test. ``state`` records ``/fjm/controller_state``.
+    """
+    from std_srvs.srv import SetBool
+    end = time.monotonic() + timeout
+    reenabled = 0
+    while True:
+        state.clear()
+        if not probe.wait_for(lambda: len(state) >= 20, max(0.0, end - time.monotonic())):
+            raise AssertionError(f'{node} not driving the motor within {timeout} s')
+        fields = state.last().layout.dim[0].label.split(',')
+        i_fault, i_enabled = fields.index('fault'), fields.index('enabled')
+        recent = state.messages()[-10:]
+        if all(m.data[i_fault] == 0.0 and m.data[i_enabled] == 1.0 for m in recent):
+            return
+        if any(m.data[i_fault] != 0.0 for m in recent):
+            if reenabled == attempts:
+                raise AssertionError(f'{node} keeps faulting before the test begins')
+            probe.sleep(0.3)   # let the plant's stream settle first
+            probe.call(SetBool, f'{node}/enable', SetBool.Request(data=True))
+            reenabled += 1
+
+
 # --- the in-test node -----------------------------------------------------------------------
 
 class Recording:

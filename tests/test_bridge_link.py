@@ -349,4 +349,3 @@ def test_a_silent_open_port_is_to_be_reopened():
     link.on_connect(t + 1.2)
     assert not link.should_reopen(t + 2.0)            # a fresh open gets its own second
     assert link.should_reopen(t + 2.3)
-

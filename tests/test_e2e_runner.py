@@ -115,7 +115,8 @@ def _log_tails(run) -> str:
 
 
 def test_runner_exits_cleanly_and_says_where_things_are(run):
-    assert run['rc'] == 0, f"attempts (rc, longest freeze s): {run['attempts']}\n" + run['stdout'] + '\n' + _log_tails(run)
+    assert run['rc'] == 0, (f"attempts (rc, longest freeze s): {run['attempts']}\n" + run['stdout'] + '\n'
+                            + _log_tails(run))
     out = run['out']
     assert str(out / 'bag') in run['stdout']
     assert str(out / 'report') in run['stdout']

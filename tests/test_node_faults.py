@@ -19,7 +19,7 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
-from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
+from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
@@ -133,6 +133,7 @@ def _start_controller(procs, probe, stale_timeout):
     diag = probe.subscribe('/diagnostics', DiagnosticArray)
     procs.wait_for(lambda: len(u) > 50 and probe.count_subscribers('/fjm/reference') > 0, 30,
                    'the controller to answer the probe')
+    wait_until_driving(probe, state)
     # a setpoint away from the (frozen) measured angle: the law pushes a clearly non-zero voltage
     pt = JointTrajectoryPoint(positions=[0.3])
     probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))

@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip('rclpy')
 pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
-from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
+from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 FILES = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
@@ -28,6 +28,7 @@ def stack(procs):
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        wait_until_driving(probe, state)
         yield probe, u, state, ctl
 
 

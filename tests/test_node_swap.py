@@ -20,7 +20,7 @@ from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
-from nodeproc import CONFIG, Probe, skip_if_stalled  # noqa: E402
+from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -71,6 +71,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
                        "the controller to answer the probe's /joint_states")
+        wait_until_driving(probe, state)
         pt = JointTrajectoryPoint(positions=[target])
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
         t_sent = time.monotonic()
@@ -107,6 +108,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
                        'the controller')
+        wait_until_driving(probe, state)
         # one point with a velocity: a stream sample, held and extrapolated as p + v tau
         pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))

@@ -61,13 +61,16 @@ def binary_path(name: str = 'fjm_emulator') -> Path:
 
 
 def ensure_binary(name: str = 'fjm_emulator') -> Path:
-    """Path of a host binary of the firmware build; runs ``make`` once when it is missing."""
+    """Path of a host binary of the firmware build; runs ``make`` when it is missing or older than a source."""
     path = binary_path(name)
-    if not path.exists():
+    fw = firmware_dir()
+    sources = [f for d in ('src', 'include', 'host', 'tests') for f in (fw / d).glob('*.[ch]')]
+    built = path.stat().st_mtime if path.exists() else None
+    if built is None or any(f.stat().st_mtime > built for f in sources):
         make = shutil.which('make')
         if make is None:
-            raise RuntimeError(f'{path} is missing and make is not installed')
-        subprocess.run([make, '-s', '-C', str(firmware_dir()), f'build/{name}'], check=True,
+            raise RuntimeError(f'{path} is missing or out of date, and make is not installed')
+        subprocess.run([make, '-s', '-C', str(fw), f'build/{name}'], check=True,
                        stdout=sys.stderr)
     return path
 

@@ -83,8 +83,9 @@ def _pid_alive(pid: int) -> bool:
 def claim_domain_id(low: int = 1, high: int = 100) -> tuple[int, Path | None]:
     """A ROS_DOMAIN_ID in ``[low, high]`` no other live fjm run or test session holds.
 
-    Uses the lock files of tests/conftest.py (one per id, holding the owner's PID), so a run
-    and a test session on one machine never share a domain. Returns the id and its lock file.
+    One lock file per id, holding the owner's PID; tests/conftest.py claims its session's
+    domain here too, so a run and a test session on one machine never share a domain.
+    Returns the id and its lock file (the caller removes it when done).
     """
     _DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
     span = high - low + 1

@@ -368,11 +368,13 @@ static int mcu_running(int64_t now)
 static void check_watchdog_event(void)
 {
     if (FW.stats.watchdog_trips != g_wd_trips_seen) {
-        uint32_t now_us = mcu_us(mono_ns());
+        /* the firmware's own record of the trip: the MCU time at which the output went off and
+         * how long after the last valid command (reading the clock here would add the time
+         * the tick took and any preemption since) */
         g_wd_trips_seen = FW.stats.watchdog_trips;
-        event("EVENT watchdog t_us=%u last_cmd_us=%u off_after_ms=%.3f tick_late_ms=%.3f trips=%u", now_us,
-              FW.last_cmd_us, (double)(uint32_t)(now_us - FW.last_cmd_us) / 1000.0, (double)g_tick_late_ns / 1e6,
-              FW.stats.watchdog_trips);
+        event("EVENT watchdog t_us=%u last_cmd_us=%u off_after_ms=%.3f tick_late_ms=%.3f trips=%u",
+              FW.err_t_us[FJM_ERR_WATCHDOG], FW.last_cmd_us, (double)FW.err_detail[FJM_ERR_WATCHDOG] / 1000.0,
+              (double)g_tick_late_ns / 1e6, FW.stats.watchdog_trips);
     }
 }
 
