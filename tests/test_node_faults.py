@@ -155,6 +155,10 @@ def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs)
     stale = 0.05
     with Probe('stale_probe') as probe:
         enc, u, state, diag = _start_controller(procs, probe, stale)
+        # the count so far, once running (a start-up stall may have latched one, re-enabled)
+        t_ready = time.monotonic()
+        assert probe.wait_for(lambda: _controller_status(diag, t_ready), timeout=3), 'no /diagnostics'
+        before = {kv.key: kv.value for kv in _controller_status(diag, t_ready)[-1].values}
         enc.running = False
         t_stop = time.monotonic()
         last_sample = enc.published[-1]
@@ -165,7 +169,7 @@ def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs)
         err = [s for s in _controller_status(diag, t_stop) if s.level == DiagnosticStatus.ERROR][0]
         assert 'stale' in err.message
         values = {kv.key: kv.value for kv in err.values}
-        assert int(values['stale_events']) == 1
+        assert int(values['stale_events']) == int(before['stale_events']) + 1
         volts = [(t, m.data) for _, t, m in u.snapshot() if t > t_stop]
         first_zero = next(t for t, v in volts if v == 0.0)
         # 0 V once stale_timeout has passed without a sample: not before (delays only add) ...

@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip('rclpy')
 pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
@@ -69,6 +70,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     with Probe('swap_probe') as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        diag = probe.subscribe('/diagnostics', DiagnosticArray)
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
                        "the controller to answer the probe's /joint_states")
         wait_until_driving(probe, state)
@@ -92,6 +94,13 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
            f'{worst[1]["period"] * 1e3:.1f} ms at {worst[0] - t_sent:.3f} s, first saturation at '
            f'{sat[0] if sat else None} s')
     assert max(abs(x - target) for x in last) < 0.01, why
+    # on a steady 400 Hz stream nearly every tick finds its sample: a tick waits for a late
+    # one (held) only now and then, instead of every step waiting for the next sample
+    counters = [{kv.key: kv.value for kv in st.values} for m in diag.messages() for st in m.status
+                if st.name == 'synergetic']
+    assert counters, 'no /diagnostics from the controller'
+    ticks, held = int(counters[-1]['ticks']), int(counters[-1]['held_ticks'])
+    assert ticks > 800 and held < 0.05 * ticks, counters[-1]
 
 
 def _state(rec, since):

@@ -234,3 +234,46 @@ def test_a_stall_beyond_max_dt_is_a_fault():
     loop = ControlLoop(PlantConfig(), SynergeticConfig())
     loop.reset(0.0, 0.0)
     assert loop.step(0.0, 0.0, ReferenceSample(0.0), ControlLoop.MAX_DT * 1.01).fault == 'bad_dt'
+
+
+def _late_sample_run(fresh_flag: bool, late_at: float = 0.3):
+    """Case 1's first step; at ``late_at`` s one sample is late, so the tick gets the previous
+    angles again (as the controller node does when its publisher is a little late).
+    Returns the largest tick-to-tick change of u around that tick and elsewhere in the move (V)."""
+    p = PlantConfig()
+    plant = Plant(p, disturbance=lambda t: 50.0)
+    e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
+    loop = ControlLoop(p, SynergeticConfig())
+    loop.reset(0.0, 0.0)
+    traj = StepSequence([(0.0, math.pi / 2)])
+    t, u, prev = 0.0, 0.0, (0.0, 0.0)
+    jumps = []
+    while t < 0.6:
+        y = (e1.measure(plant.x[0]), e3.measure(plant.x[2]))
+        late = abs(t - late_at) < DT / 2
+        meas = prev if late else y
+        out = loop.step(*meas, traj.sample(t), DT, fresh=fresh_flag if late else True)
+        jumps.append((t, abs(out.u - u)))
+        u, prev = out.u, y
+        plant.step(u, DT)
+        t += DT
+    near = max(j for tt, j in jumps if abs(tt - late_at) < 2.5 * DT)
+    elsewhere = max(j for tt, j in jumps if 0.05 < tt < 0.45 and abs(tt - late_at) > 5 * DT)
+    return near, elsewhere
+
+
+def test_a_late_sample_is_predicted_over_not_fed_as_current():
+    """A step without a new sample (``fresh=False``: the node's fallback when a sample is more
+    than a period late) predicts instead of correcting with the angles of a period ago, which
+    mid-move are up to 8 link counts off. Over the move, its one-tick kick of u is smaller than
+    feeding the old angles as current; once the observer has caught the disturbance (after
+    about 0.15 s) it is within the ordinary tick-to-tick change of u."""
+    instants = np.arange(0.05, 0.5, 0.025)
+    predicted = [_late_sample_run(False, t) for t in instants]
+    naive = [_late_sample_run(True, t)[0] for t in instants]
+    kicks = np.array([near for near, _ in predicted])
+    assert np.sum(kicks < np.array(naive)) >= 0.8 * len(instants), (kicks, naive)
+    assert kicks.max() < max(naive)
+    for t, (near, elsewhere) in zip(instants, predicted):
+        if t >= 0.15:
+            assert near < 2.0 * elsewhere, (t, near, elsewhere)

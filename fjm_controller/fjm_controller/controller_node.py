@@ -71,7 +71,11 @@ Time during which this node itself did not run (a tick later than two periods) d
 count against the publisher's freshness: after a stall of the whole machine the queued
 samples arrive right after the tick. When a tick finds that it stalled since the newest
 sample arrived, it holds the output for that tick instead of feeding the old angles to the
-estimator as if they were current (``held_ticks`` on ``/diagnostics``).
+estimator as if they were current (``held_ticks`` on ``/diagnostics``). A tick that finds
+no sample newer than the one its last step used (the publisher a little late) is held the
+same way, and runs when that sample arrives; if none arrives by the next tick, the
+estimator predicts over the missing sample instead of correcting with the old angles
+(``predicted_ticks``).
 
 Parameters
 ----------
@@ -191,7 +195,8 @@ class SynergeticNode(Node):
         self.samples = self.nan_samples = self.bad_samples = 0
         self.stale_events = self.faults = self.ticks = self.late_ticks = 0
         self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
-        self.held_ticks = 0
+        self.held_ticks = self.predicted_ticks = 0
+        self._rx_stepped = None     # receipt time of the sample the last step used
         self._holding = False
         self._held_since = None     # first tick held for the newest sample (monotonic ns)
         self._stepped = False
@@ -229,6 +234,7 @@ class SynergeticNode(Node):
         if self._oneshot is not None:
             self.destroy_timer(self._oneshot)
         self._last_tick_ns = time.monotonic_ns()
+        self._last_dt = self.period
         self._timer = self.create_timer(self.period, self._tick, clock=self._steady)
         # re-phasing: a one-shot timer, started phase_offset before the tick is wanted
         self._oneshot = self.create_timer(max(self.params['phase_offset'], 1e-6), self._on_oneshot,
@@ -313,7 +319,7 @@ class SynergeticNode(Node):
             self._rephase()
         if self._holding:
             self._holding = False
-            self._tick()
+            self._tick(triggered=True)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -375,6 +381,7 @@ class SynergeticNode(Node):
         self._last_step_ns = self._last_tick_ns      # the first step's dt: since the last tick
         self._stepped = False
         self.loop.reset(self._y1, self._y3)
+        self._rx_stepped = self._rx_ns              # the reset used this sample
         self._hold = ReferenceSample(self._y1)
         self.enabled = True
         self.fault = ''
@@ -403,6 +410,7 @@ class SynergeticNode(Node):
         self.loop.reset_adaptation()
         if self._fresh(time.monotonic_ns()):
             self.loop.reset(self._y1, self._y3)
+            self._rx_stepped = self._rx_ns
             response.success, response.message = True, f'd_hat = 0; estimator restarted at {self._y1:.6g} rad'
         else:
             response.success, response.message = True, 'd_hat = 0; no fresh sample, estimator kept'
@@ -421,18 +429,23 @@ class SynergeticNode(Node):
         self.fault = reason
         self.enabled = False
 
-    def _tick(self) -> None:
+    def _tick(self, triggered: bool = False) -> None:
+        """One control period; ``triggered``: run by the arrival of the sample a held tick waited for."""
         now = time.monotonic_ns()
-        self._prev_tick_ns = self._last_tick_ns
-        dt = (now - self._last_tick_ns) * _NS
-        self._last_tick_ns = now
+        if triggered:
+            # the held timer tick's period stands: this is that tick, completed late
+            dt = self._last_dt
+        else:
+            self._prev_tick_ns = self._last_tick_ns
+            dt = self._last_dt = (now - self._last_tick_ns) * _NS
+            self._last_tick_ns = now
+            self.ticks += 1
+            if dt > 1.5 * self.period:
+                self.late_ticks += 1
+            if dt > self._period_max:
+                self._period_max = dt
         if self._changed:
             self._apply_changes()
-        self.ticks += 1
-        if dt > 1.5 * self.period:
-            self.late_ticks += 1
-        if dt > self._period_max:
-            self._period_max = dt
         rx = self._rx_ns
         new_sample = rx is not None and rx != self._rx_used
         if new_sample:
@@ -457,17 +470,25 @@ class SynergeticNode(Node):
             self._last_step_ns = self._prev_tick_ns
 
         if not self.enabled:
+            self._holding = False
             self._publish_idle(dt, now)
             return
-        if self._slept_ns and now - rx > 2 * self._period_ns and self._stepped \
-                and (self._held_since is None or now - self._held_since < self._period_ns):
-            # this node stalled since the newest sample arrived, and that sample is now old:
-            # the fresh one is queued behind this tick. Feeding the old angles as the state
-            # "now" upsets the estimator, so the output is held; the fresh sample's arrival
-            # runs the law at once, over the whole time since its previous step.
-            # (for one period at most: a timer that missed ticks fires again at once, but if no
-            # sample comes within a period the publisher is late, not queued, and the law goes
-            # on with the newest sample, as after any late sample)
+        stalled = self._slept_ns and now - rx > 2 * self._period_ns
+        late = rx == self._rx_stepped       # no sample since the last step
+        if late and not stalled and not triggered and now - self._last_step_ns < self._period_ns // 2:
+            # this period's step ran already, when its late sample arrived; the next sample
+            # belongs to the next tick (holding here would make every step wait for a sample)
+            return
+        if (stalled or late) and self._stepped \
+                and (self._held_since is None or now - self._held_since < 0.75 * self._period_ns):
+            # The sample this tick needs is not here: either this node stalled since the newest
+            # sample arrived (the fresh one is queued behind this tick), or the publisher is a
+            # little late (0.5 % of the ticks on this machine). Feeding the old angles as the
+            # state "now" upsets the estimator (a one-tick kick of volts mid-move), so the
+            # output is held; the fresh sample's arrival runs the law at once, over the whole
+            # time since its previous step. For less than a period: the ticks a stalled timer
+            # fires at once are held too, but if no sample comes by the next regular tick the
+            # law goes on, the estimator predicting over the missing sample.
             self.held_ticks += 1
             if self._held_since is None:
                 self._held_since = now
@@ -477,9 +498,15 @@ class SynergeticNode(Node):
             self._state_pub.publish(self._state)
             return
         self._stepped = True
+        self._holding = False
         dt_step = (now - self._last_step_ns) * _NS
         self._last_step_ns = now
-        out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step)
+        # still no sample since the last step: predict, do not correct with old angles
+        fresh = rx != self._rx_stepped
+        self._rx_stepped = rx
+        if not fresh:
+            self.predicted_ticks += 1
+        out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step, fresh=fresh)
         if out.fault:
             self._latch(out.fault, now, dt_step)
             self._publish_idle(dt, now)
@@ -553,7 +580,8 @@ class SynergeticNode(Node):
             controller=self.loop.controller, enabled=self.enabled, fault=self.fault or 'none',
             samples=self.samples, nan_samples=self.nan_samples, bad_samples=self.bad_samples,
             sample_age=age, stale_events=self.stale_events, faults=self.faults, ticks=self.ticks,
-            late_ticks=self.late_ticks, held_ticks=self.held_ticks, max_period=self._period_max,
+            late_ticks=self.late_ticks, held_ticks=self.held_ticks,
+            predicted_ticks=self.predicted_ticks, max_period=self._period_max,
             rephases=self.rephases,
             references=self.references, references_rejected=self.references_rejected,
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat)

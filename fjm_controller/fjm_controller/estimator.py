@@ -173,13 +173,17 @@ class KalmanObserver:
         """Start at rest at the measured angles (rad), zero disturbance."""
         self._z = [y1, 0.0, y3, 0.0, 0.0]
 
-    def predict(self, u: float, dt: float) -> None:
-        """Propagate the estimate over ``dt`` s with ``u`` V applied, without a measurement."""
+    def predict(self, u: float, dt: float) -> tuple:
+        """Propagate the estimate over ``dt`` s with ``u`` V applied, without a measurement.
+
+        Returns the predicted ``(x1, x2, x3, x4)`` (rad, rad/s).
+        """
         Phi, Gam = self._model(dt)
         z = self._z
         grav = -self.plant.mgl * math.sin(z[0])
-        self._z = [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
-                   + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+        self._z = z = [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
+                       + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+        return (z[0], z[1], z[2], z[3])
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Predict over ``dt`` with the applied ``u`` (V), correct with the angles (rad)."""

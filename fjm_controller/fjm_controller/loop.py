@@ -138,7 +138,7 @@ class ControlLoop:
 
     # -- the tick -------------------------------------------------------------------------
     def step(self, link_angle: float, motor_angle: float, reference: Sequence[float], dt: float,
-             exact_state: Optional[Sequence[float]] = None) -> LoopOutput:
+             exact_state: Optional[Sequence[float]] = None, fresh: bool = True) -> LoopOutput:
         """Run one control period: estimate, shape the reference, evaluate the law.
 
         Never raises. A non-finite angle, reference or dt gives 0 V and ``fault``
@@ -152,13 +152,17 @@ class ControlLoop:
             :attr:`ACTUATOR_TIMEOUT` is a stall the loop rides through; longer than
             :attr:`MAX_DT` is a fault
         exact_state : true state, used only with the 'exact' estimator
+        fresh : False when no new sample arrived since the previous step (a live publisher
+            was a little late): the angles are the previous ones, taken a period ago, so an
+            estimator that can predict does so instead of correcting with them (measured on
+            the live stack: a 2.4 V one-tick spike in the middle of a move otherwise)
         """
         try:
-            return self._step(link_angle, motor_angle, reference, dt, exact_state)
+            return self._step(link_angle, motor_angle, reference, dt, exact_state, fresh)
         except Exception as exc:  # a bug or a bad type must never reach the motor
             return self._fault(f'error: {type(exc).__name__}')
 
-    def _step(self, y1, y3, reference, dt, exact_state) -> LoopOutput:
+    def _step(self, y1, y3, reference, dt, exact_state, fresh=True) -> LoopOutput:
         if not (math.isfinite(y1) and math.isfinite(y3)):
             return self._fault('nan_measurement')
         if not (math.isfinite(dt) and 0.0 < dt <= self.MAX_DT):
@@ -176,6 +180,8 @@ class ControlLoop:
             self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
             x = self.estimator.update(y1, y3, 0.0, dt - self.ACTUATOR_TIMEOUT)
             self._stalled = True
+        elif not fresh and hasattr(self.estimator, 'predict'):
+            x = self.estimator.predict(self._u_prev, dt)
         else:
             x = self.estimator.update(y1, y3, self._u_prev, dt)
         self._x_hat = x
