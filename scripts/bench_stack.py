@@ -80,6 +80,8 @@ def main() -> int:
     ap.add_argument('--executor', default='events', choices=('events', 'single'))
     ap.add_argument('--realtime-priority', type=int, default=50, help='SCHED_FIFO of the nodes, 0 = off')
     ap.add_argument('--no-phase-lock', action='store_true', help='controller timer free-running')
+    ap.add_argument('--phase-offset', type=float, default=None, metavar='S',
+                    help='controller phase_offset, s (default: the node\'s)')
     ap.add_argument('--domain', default=os.environ.get('FJM_BENCH_DOMAIN_ID', '109'))
     ap.add_argument('--logs', default='/tmp/fjm-bench-stack', help='node logs folder')
     a = ap.parse_args()
@@ -100,8 +102,9 @@ def main() -> int:
     with Processes(a.logs) as procs:
         sim = procs.start('sim', params={**common, 'disturbance.value': 50.0, 'rate': 400.0},
                           params_files=files[:1])
+        extra = {} if a.phase_offset is None else {'phase_offset': a.phase_offset}
         ctl = procs.start('synergetic', params={**common, 'phase_lock': not a.no_phase_lock,
-                                                'stale_timeout': 0.5}, params_files=files)
+                                                'stale_timeout': 0.5, **extra}, params_files=files)
         with Probe('fjm_bench') as probe:
             u_rec = probe.subscribe('/fjm/motor_voltage', Float64)
             cs_rec = probe.subscribe('/fjm/controller_state', Float64MultiArray)
@@ -173,9 +176,8 @@ def main() -> int:
     print(f'    and stamp -> controller receipt + tick + delivery to the probe: p50 {p50 * ms:.3f} ms, '
           f'p99 {p99 * ms:.3f} ms, max {mx * ms:.3f} ms')
     if diag:
-        print('  controller diagnostics: ' + ', '.join(f'{k} {diag[k]}' for k in
-                                                       ('rephases', 'late_ticks', 'stale_events', 'samples')
-                                                       if k in diag))
+        keys = ('rephases', 'late_ticks', 'held_ticks', 'predicted_ticks', 'stale_events', 'samples')
+        print('  controller diagnostics: ' + ', '.join(f'{k} {diag[k]}' for k in keys if k in diag))
     for name in c0:
         print(f'  CPU {name}: {100 * (c1[name] - c0[name]) / el:.1f} %')
     print(f'  CPU probe (this process, receiving 800 msg/s): {100 * (pc1 - pc0) / el:.1f} %')

@@ -517,6 +517,7 @@ def run_node(name: str, make_node: Callable[[], Any], args=None,
     node has it, the SCHED_FIFO priority. ``on_stop(node)`` runs before the node is
     destroyed, while the context is still valid (e.g. the controller's last 0 V).
     """
+    import gc
     import sys
     from rclpy.signals import SignalHandlerOptions
     try:
@@ -532,6 +533,10 @@ def run_node(name: str, make_node: Callable[[], Any], args=None,
         executor.add_node(node)
         if 'realtime_priority' in node.params:
             node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
+        # what start-up allocated (imports, rclpy, numpy) leaves the collector's generations, so
+        # a full collection walks only what the node allocates while running: no ms-long pauses
+        gc.collect()
+        gc.freeze()
         spin_until_stopped(executor, stop)
         return 0
     except ConfigError as exc:
