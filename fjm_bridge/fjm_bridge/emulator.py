@@ -64,7 +64,7 @@ def ensure_binary(name: str = 'fjm_emulator') -> Path:
     """Path of a host binary of the firmware build; runs ``make`` when it is missing or older than a source."""
     path = binary_path(name)
     fw = firmware_dir()
-    sources = [f for d in ('src', 'include', 'host', 'tests') for f in (fw / d).glob('*.[ch]')]
+    sources = [f for d in ('src', 'include', 'host') for f in (fw / d).glob('*.[ch]')]
     built = path.stat().st_mtime if path.exists() else None
     if built is None or any(f.stat().st_mtime > built for f in sources):
         make = shutil.which('make')
