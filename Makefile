@@ -5,9 +5,9 @@ BIN    := $(VENV)/bin
 PKGS   := fjm_description fjm_sim fjm_controller fjm_bridge
 STAMP  := $(VENV)/.fjm-setup
 
-# DDS stays on loopback for everything started from here; override ROS_DOMAIN_ID if you like.
+# DDS stays on loopback for everything started from here. fjm-run and the tests claim a free
+# ROS_DOMAIN_ID of their own unless one is set; the benchmarks use fixed private ones.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID ?= 42
 
 .PHONY: setup demo test test-fast bench firmware clean
 

@@ -6,15 +6,11 @@
 corrupts 1e-3 of the bytes in both directions: the loop must still settle, and no /joint_states
 value may be one the MCU did not send.
 
-Two deviations from the sim stack's run, both measured and explained in fjm_bridge/README.md:
-* the controller's ``stale_timeout`` is 50 ms instead of 12.5 ms: this machine (a VM) freezes
-  for 10-100 ms about twice a second, and a freeze shorter than the stale timeout but longer
-  than the age it leaves the last sample with latches the controller's stale fault;
-* a run that failed and was hit by such a freeze of the whole machine (> 20 ms, seen by
-  fjm_bridge.testing.FreezeMonitor, a SCHED_FIFO 90 loop; the controller latches a fault for
-  a period > 50 ms, and a freeze during the move costs overshoot) is run again, up to 3 runs;
-  the failure message lists them. A run without a freeze must meet
-  the floors the first time.
+One deviation from the sim stack's run, measured and explained in fjm_bridge/README.md: this
+machine (a VM) freezes for 10-100 ms about twice a second, and a run that failed while such a
+freeze of the whole machine hit it (> 20 ms, seen by fjm_bridge.testing.FreezeMonitor, a
+SCHED_FIFO 90 loop; a freeze during the move costs overshoot) is run again, up to 3 runs; the
+failure message lists them. A run without a freeze must meet the floors the first time.
 """
 
 from __future__ import annotations
@@ -53,13 +49,11 @@ MOTOR = Encoder.from_config(PLANT.motor_encoder)
 def _run(workdir: Path, emu_args) -> dict:
     """One fjm-run against a fresh emulator; returns metrics, bag messages, emulator logs."""
     workdir.mkdir(parents=True, exist_ok=True)
-    extra = workdir / 'controller.yaml'
-    extra.write_text('synergetic:\n  ros__parameters:\n    stale_timeout: 0.05\n')
     out = workdir / 'run'
     with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args)) as emu, \
             FreezeMonitor(0.02) as monitor:
         cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
-               '--params-file', str(extra), '--out', str(out)]
+               '--out', str(out)]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 start_new_session=True)
         try:

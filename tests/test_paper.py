@@ -60,7 +60,20 @@ def test_case1_voltage_does_not_chatter_on_encoders():
 
 
 def test_plain_differencing_chatters_as_the_notes_say():
-    """paper-notes: velocities by finite differences make u chatter (RMS of volts at rest)."""
+    """paper-notes: both angles at 4000 counts/rev, velocities by finite differences at 400 Hz,
+    the 0.5 s reference: settling still holds, but u chatters, RMS about 4.7 V at rest and a
+    total variation of about 26 000 V (we measure 4.8 / 4.7 V and 25 600 V)."""
+    res = run(smooth_steps(0.5), measurement='encoder', estimator='difference', shaper=False,
+              parameters={'motor_encoder.counts_per_rev': 4000})
+    for seg in res.metrics['segments']:
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= 0.45
+        assert 3.5 < seg['u_rms_V'] < 6.0
+    assert 20_000 < res.metrics['u_total_variation_V'] < 32_000
+
+
+def test_plain_differencing_chatters_on_this_rig_too():
+    """With the default motor encoder (16 896 counts/rev at the gear output) differencing still
+    chatters by volts (2.1 V, 11 900 V measured); the Kalman observer: 0.015 V, 88 V."""
     diff = run('paper-step', measurement='encoder', estimator='difference')
     kalman = run('paper-step', measurement='encoder')
     assert diff.metrics['segments'][0]['u_rms_V'] > 1.0
@@ -68,31 +81,47 @@ def test_plain_differencing_chatters_as_the_notes_say():
 
 
 def test_case1_exact_states_smooth_reference_as_the_notes():
-    """paper-notes: 0.5 s septic reference, exact states: Ts = 0.42 s, overshoot <= 0.2 %, |e_ss| <= 0.5 mrad."""
+    """paper-notes: 0.5 s septic reference, exact states: Ts = 0.42 s, overshoot <= 0.2 %,
+    |e_ss| <= 0.5 mrad, |u| <= 10.2 V, total variation of u about 72 V. We measure the same but
+    for e_ss on the first step, 0.55 mrad (held against 0.6)."""
     res = run(smooth_steps(0.5), measurement='exact', shaper=False)
     for seg in res.metrics['segments']:
         assert 0.40 <= seg['settling_time_s'] <= 0.44
         assert seg['overshoot_pct'] <= 0.2
         assert abs(seg['steady_state_error_rad']) <= 0.6e-3
-    assert np.nanmax(np.abs(res.data['u'])) < 11.0  # notes: 10.2 V; we measure 10.6 V
+    assert np.nanmax(np.abs(res.data['u'])) <= 10.3
+    assert 65.0 < res.metrics['u_total_variation_V'] < 80.0
 
 
 def test_too_fast_a_reference_diverges_under_the_limit():
     """paper-notes: a 0.3 s move for the first step is beyond 12 V and the loop diverges."""
     res = run(smooth_steps(0.3), measurement='exact', shaper=False)
     assert res.metrics['segments'][0]['settling_time_s'] is None
-    assert abs(res.data['x1'][-1] + math.pi / 2) > 0.1
+    assert np.nanmax(np.abs(res.data['x1'])) > 2 * math.pi   # the link spins away
 
 
+def test_a_0p4_s_move_diverges_on_the_pi_second_step():
+    """paper-notes: a 0.4 s reference still settles the first step (pi/2) but diverges on the
+    second (pi rad) under 12 V; d_hat runs into its bound D_max."""
+    res = run(smooth_steps(0.4), measurement='exact', shaper=False)
+    first, second = res.metrics['segments']
+    assert first['settling_time_s'] is not None and first['settling_time_s'] <= 0.45
+    assert second['settling_time_s'] is None and second['overshoot_pct'] > 100.0
+    assert np.nanmax(np.abs(res.data['x1'])) > 2 * math.pi
+
+
+@pytest.mark.parametrize('scenario', ['paper-step', 'raw-pi-step'])
 @pytest.mark.parametrize('adaptation', ['derived', 'off'])
 @pytest.mark.parametrize('d', [0.0, 50.0])
-def test_raw_steps_without_the_shaper_do_not_converge(adaptation, d):
-    """paper-notes: with |u| <= 12 V the printed gains on a raw step fail in every variant."""
-    sc = dataclasses.replace(load_scenario('raw-pi-step'), disturbance=lambda t: d)
+def test_raw_steps_without_the_shaper_diverge(scenario, adaptation, d):
+    """paper-notes: with |u| <= 12 V the printed gains on a raw step diverge in every variant
+    (with and without adaptation, d = 0 and 50): no segment settles and the link spins away
+    (we measure max |x1| of 66-203 rad)."""
+    sc = dataclasses.replace(load_scenario(scenario), disturbance=lambda t: d)
     res = run_experiment(sc, measurement='exact', shaper=False, plots=False,
                          parameters={'synergetic.adaptation': adaptation})
-    final_error = abs(res.data['x1'][-1] - math.pi)
-    assert not final_error < 0.05 or res.metrics['segments'][0]['settling_time_s'] is None
+    assert all(seg['settling_time_s'] is None for seg in res.metrics['segments'])
+    assert np.nanmax(np.abs(res.data['x1'])) > 2 * math.pi
 
 
 def test_raw_pi_step_is_bounded_and_converges_with_the_shaper():
@@ -114,9 +143,10 @@ def test_case2_tracks_cos_t_within_0p02_rad_after_0p55_s():
 
 
 def test_case2_works_under_12V_without_the_shaper():
-    """paper-notes: the cosine from rest at 0 works under 12 V as is (0.54 s)."""
+    """paper-notes: the cosine from rest at 0 works under 12 V as is (0.54 s; we measure 0.573 s,
+    the paper 0.52 s)."""
     res = run('paper-cosine', measurement='exact', shaper=False)
-    assert 0.45 <= res.metrics['tracking_converged_after_s'] <= 0.65
+    assert 0.52 <= res.metrics['tracking_converged_after_s'] <= 0.60
 
 
 def test_printed_manifold_lags_by_about_xsp_dot_over_K():
@@ -174,7 +204,7 @@ def test_printed_adaptation_law_barely_moves():
     res = run_experiment(smooth_steps(0.5), measurement='exact', shaper=False, plots=False,
                          parameters={'synergetic.adaptation': 'printed'})
     d, m = rest(res, 10.0)
-    assert abs(d['d_hat'][-1]) < 0.1
+    assert 0.01 < d['d_hat'][-1] < 0.05      # it moves, but only by hundredths (we measure 0.021)
     assert 2.5e-3 < abs(np.mean(d['x1'][m]) + math.pi / 2) < 4.5e-3
 
 

@@ -31,8 +31,17 @@ def reaching_time(psi0, c1=PAPER.c1, k1=PAPER.k1, beta=PAPER.beta):
 
 
 def test_reaching_time_of_the_notes():
-    """|psi0| = 100 with the paper's gains: about 63 ms."""
+    """paper-notes item 4: from |psi0| = 100 the closed loop reaches the manifold in about 63 ms."""
     assert reaching_time(100.0) == pytest.approx(0.0628, abs=5e-4)
+    # a state with psi1 = 100 exactly: psi1 is x4 minus phi1, and phi1 does not depend on x4
+    law = SynergeticLaw(UNSAT, NONADAPTIVE)
+    x = [0.2, 0.5, 0.25, 0.0]
+    x[3] = 100.0 - law.virtual_controls(x, ReferenceSample(0.0))[0]
+    h = 1e-5
+    ts, psi = closed_loop_psi1(tuple(x), 0.0, h, t_end=0.08)
+    assert psi[0] == pytest.approx(100.0)
+    t_hit = ts[np.argmax(np.abs(psi) < 1e-3)]
+    assert t_hit == pytest.approx(0.0628 - reaching_time(1e-3), abs=2e-3)
 
 
 def closed_loop_psi1(x0, r, h=1e-4, t_end=None):
@@ -147,13 +156,17 @@ def test_phi2_solves_eq15_for_the_motor_angle():
 
 
 def test_unsaturated_raw_pi_step_asks_for_about_880_volts():
-    """paper-notes: the first sample of a raw step of pi rad from rest asks for about 880 V."""
+    """paper-notes: the first sample of a raw step asks for about 880 V. That is what the pi rad
+    step (pi/2 -> -pi/2) asks; the 0 -> pi/2 step the notes name asks for half of it (458 V),
+    since at rest the first sample is nearly linear in the error (docs/paper-departures.md)."""
     p = UNSAT
     r0 = math.pi / 2
     law = SynergeticLaw(p, PAPER)
     x_rest = (r0, 0.0, r0 + p.mgl / p.k * math.sin(r0), 0.0)  # at rest at pi/2
     out = law.update(x_rest, ReferenceSample(-math.pi / 2), 0.0025)
     assert 850.0 < abs(out.u_unsat) < 910.0
+    half = SynergeticLaw(p, PAPER).update((0.0, 0.0, 0.0, 0.0), ReferenceSample(r0), 0.0025)
+    assert abs(out.u_unsat) / abs(half.u_unsat) == pytest.approx(2.0, rel=0.05)
     bounded = SynergeticLaw(PlantConfig(), PAPER).update(x_rest, ReferenceSample(-math.pi / 2), 0.0025)
     assert bounded.saturated and abs(bounded.u) == 12.0
 

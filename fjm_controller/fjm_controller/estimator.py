@@ -3,7 +3,8 @@
 The law needs the full state ``(x1, x2, x3, x4)`` but the rig measures only
 the angles x1 (link, 4000 counts/rev) and x3 (motor side, gear output). A
 velocity of one count per 2.5 ms period is 0.63 rad/s, so plain differencing
-makes the voltage chatter (4.7 V RMS at rest, paper-notes.md). Three
+makes the voltage chatter (4.7 V RMS at rest with both angles at 4000
+counts/rev, paper-notes.md; 2.1 V with this rig's 16 896-count motor angle). Three
 estimators share one interface; docs/estimator.md compares them on the
 paper's case 1 and explains the default:
 

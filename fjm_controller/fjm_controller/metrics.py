@@ -6,6 +6,10 @@ the applied voltage ``u`` (V). A *segment* is one step of the setpoint,
 ``(t_start, t_end, from, to)``: the setpoint jumps from ``from`` to ``to`` at
 ``t_start`` and holds until ``t_end``.
 
+The paper defines none of these figures beyond naming them (Table 1: Ts, P.O., e_ss; case 2: "tracks
+after 0.52 s"): the 2 % band, the last-entry rule, the 1 s window for e_ss and u RMS and the 0.02 rad
+tracking band are this project's choices, stated here so that runs compare.
+
 Definitions (per segment, Δ = |to − from|, e = to − x1):
 
 settling time Ts (s)
@@ -208,8 +212,8 @@ def tracking_converged_after(t: Sequence[float], e: Sequence[float], tol: float 
 
     The last entry into the band, linearly interpolated between the samples
     around it; ``t[0]`` if |e| is inside throughout, None if the last sample is
-    outside. The paper's case 2: "the link tracks the desired trajectory after
-    0.52 s" with ``tol = 0.02`` rad.
+    outside. For the paper's case 2 ("the link tracks the desired trajectory
+    after 0.52 s"); the paper gives no band, ``tol = 0.02`` rad is our choice.
     """
     a = _arrays(t=t, e=e)
     if a['t'].size == 0:

@@ -162,15 +162,6 @@ def find_executable(package: str, name: str) -> list[str]:
     raise RunError(f'executable {name} of package {package} not found (is the package installed?)')
 
 
-def setpoint_parameters() -> tuple:
-    """Names of the setpoint node's own parameters (empty if its module does not load here)."""
-    try:
-        from fjm_controller.setpoint_node import SETPOINT_PARAMETERS
-        return tuple(SETPOINT_PARAMETERS)
-    except Exception:  # an older or broken setpoint: pass only what every version knows
-        return ()
-
-
 def config_files() -> dict[str, Path]:
     """The YAML parameter files of fjm_description (installed share dir, else the source tree)."""
     from fjm_description.config import config_path
@@ -568,11 +559,9 @@ class Runner:
             [files['plant'], files['synergetic'], files['pid'], *extra],
             {**s.parameters, 'controller': a.controller})
         # the first message only once the controller and the recorder have surely discovered the
-        # new publisher, so both see the run from its first sample
+        # new publisher (start_delay after the setpoint sees a subscriber), so both see the run
+        # from its first sample
         sp_params: dict[str, Any] = {'profile': s.profile, 'start_delay': a.start_delay}
-        if 'wait_for_subscribers' in setpoint_parameters():
-            # controller, recorder and this runner's probe: the first message reaches all three
-            sp_params['wait_for_subscribers'] = 3
         if s.profile_file:
             sp_params['profile_file'] = s.profile_file
         cmds['setpoint'] = find_executable(*EXECUTABLES['setpoint']) + ros_args(

@@ -70,7 +70,13 @@ class SynergeticLaw:
         self.reset()
 
     def set_gains(self, gains: SynergeticConfig, plant: PlantConfig | None = None) -> None:
-        """Apply new gains (and optionally model parameters) between ticks; d_hat is kept."""
+        """Apply new gains (and optionally model parameters) between ticks; d_hat is kept.
+
+        Sets the gravity gain of eq. (18), ``mgl/k`` (rad/rad; the print has ``mgl/I``,
+        departure 1), and the rate of the adaptation law, eq. (25), in N*m per (rad/s) per s:
+        ``1/(gamma J)`` as derived from the Lyapunov function (default), ``gamma`` as printed,
+        or 0 (the non-adaptive law (12)).
+        """
         if plant is not None:
             self.plant = plant
         p = self.plant
@@ -98,12 +104,18 @@ class SynergeticLaw:
         phi1 used by eq. (12)/(21). The sums ``sum_i dphi/dx_i dx_i/dt`` of
         (12) and (17) are written in closed form by the chain rule along
         the model ``x1' = x2, x2' = f2(x1, x3), x3' = x4``, with the
-        reference terms added (departure 4).
+        reference terms added (departure 4). Eq. (18) uses the gravity term
+        ``(mgl/k) sin x1`` (departure 1); ``manifold='tracking'`` replaces
+        eq. (16) by ``(x2 - x_sp') - K (x1 - x_sp)`` (not in the paper).
 
         Parameters
         ----------
         x : (x1, x2, x3, x4): rad, rad/s, rad, rad/s
         ref : (x_sp, x_sp', x_sp'', x_sp''', x_sp''''): rad, rad/s, ... rad/s^4
+
+        Returns
+        -------
+        psi1 (rad/s), psi2 (rad), psi3 (rad/s), phi1 (rad/s), phi2 (rad), phi1_dot (rad/s^2)
         """
         x1, x2, x3, x4 = x
         r, r1, r2, r3, r4 = ref
@@ -139,6 +151,13 @@ class SynergeticLaw:
 
         Never raises and never returns NaN: a non-finite input gives 0 V and
         ``fault`` set; d_hat is then left as it was.
+
+        ``psi1`` is driven by the reaching law eq. (10); d_hat follows eq. (25). Departures:
+        the motor line uses J (eq. (6); the print of (7) has I), the adaptation rate is
+        ``1/(gamma J)`` (see :meth:`set_gains`), and three things the paper has not: u is
+        clamped to +-u_max, d_hat is not integrated while u saturates in the direction the
+        update would push it (conditional integration, no wind-up), and |d_hat| <= d_max
+        (Assumption 1).
 
         Parameters
         ----------

@@ -72,7 +72,11 @@ def rk4_step(f: Callable[[float, Sequence[float]], Sequence[float]], t: float,
 
 
 class Friction:
-    """Motor friction: Coulomb ``fc sign(x4)`` plus viscous ``fv x4`` (N*m), smoothed over ``v_eps`` rad/s."""
+    """Motor friction: Coulomb ``fc sign(x4)`` plus viscous ``fv x4`` (N*m), smoothed over ``v_eps`` rad/s.
+
+    Not in the paper's model, eq. (7): an option of the sim (off by default) to test the law
+    against an unmodelled torque on the motor line.
+    """
 
     def __init__(self, coulomb: float = 0.0, viscous: float = 0.0, v_eps: float = 1e-3):
         if coulomb < 0 or viscous < 0 or v_eps <= 0:
@@ -124,7 +128,11 @@ class Plant:
         return dynamics(x, self._u, self.disturbance_at(t), self.p, fr)
 
     def step(self, u: float, dt: float) -> State:
-        """Apply ``u`` (V, clamped to +-u_max, NaN -> 0) for ``dt`` seconds; return the new state."""
+        """Apply ``u`` (V, clamped to +-u_max, NaN -> 0) for ``dt`` seconds; return the new state.
+
+        The clamp is the 12 V supply of the rig, not part of eq. (7); the paper's simulation
+        has no limit. Integration: ``substeps`` RK4 steps of ``dt / substeps``.
+        """
         self._u = self.applied_voltage = clamp(float(u), self.p.u_max)
         h = dt / self.substeps
         x, t = self.x, self.t
