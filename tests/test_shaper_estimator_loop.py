@@ -67,10 +67,19 @@ def test_shaper_merges_onto_a_moving_reference_and_then_passes_it_through():
     np.testing.assert_allclose(out[late], expected, atol=1e-12)
 
 
-def test_a_change_of_setpoint_mid_move_stays_continuous():
-    ts, out = shaped(StepSequence([(0.0, 2.0), (0.2, -1.0)]), 2.0)
-    assert np.abs(np.diff(out[:, 1])).max() < 1.0  # velocity has no jump
-    np.testing.assert_allclose(out[-1, 0], -1.0, atol=1e-9)
+@pytest.mark.parametrize('steps', [[(0.0, 2.0), (0.2, -1.0)], [(0.0, 2.0), (0.1, 3.0)],
+                                   [(0.0, math.pi / 2), (0.25, -math.pi / 2)]])
+def test_a_change_of_setpoint_mid_move_stays_continuous_and_within_the_limits(steps):
+    """A new setpoint in the middle of a move re-plans from the move's velocity and
+    acceleration: no jump, and the merge stays within max_velocity / max_acceleration (the
+    duration for a merge from rest alone asked for 181 rad/s^2 in the first case)."""
+    cfg = ShaperConfig()
+    ts, out = shaped(StepSequence(steps), 3.0, cfg)
+    dt = ts[1] - ts[0]
+    assert np.abs(np.diff(out[:, 1])).max() <= 1.01 * cfg.max_acceleration * dt   # velocity has no jump
+    assert np.abs(out[:, 1]).max() <= 1.01 * cfg.max_velocity
+    assert np.abs(out[:, 2]).max() <= 1.01 * cfg.max_acceleration
+    np.testing.assert_allclose(out[-1, 0], steps[-1][1], atol=1e-9)
 
 
 def test_disabled_shaper_passes_raw():
@@ -198,11 +207,10 @@ def test_config_dataclasses_are_immutable():
         PlantConfig().k = 3.0
 
 
-@pytest.mark.parametrize('stall, t_stall', [(0.03, 2.0), (0.1, 2.0), (0.2, 2.0), (0.06, 0.3), (0.09, 0.3)])
-def test_loop_rides_through_a_stall_of_the_machine(stall, t_stall):
-    """The loop misses ticks for `stall` s (at rest, or in the middle of the move) while the sim
-    applies the last command, then 0 V after its 50 ms timeout: the loop resumes without a fault
-    and the link returns to the setpoint."""
+def _stall_run(stall, t_stall, t_end=5.0):
+    """Case 1's first step with the loop missing its ticks for ``stall`` s from ``t_stall``
+    (0 = no stall) while the sim applies the last command, then 0 V after its 50 ms timeout.
+    Returns the times (s) and true link angles (rad) after each tick, and the last fault."""
     p = PlantConfig()
     plant = Plant(p, disturbance=lambda t: 50.0)
     e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
@@ -210,24 +218,57 @@ def test_loop_rides_through_a_stall_of_the_machine(stall, t_stall):
     loop.reset(0.0, 0.0)
     traj = StepSequence([(0.0, math.pi / 2)])
     dt, t, u = DT, 0.0, 0.0
-    worst = 0.0
-    while t < 5.0:
-        if abs(t - t_stall) < DT / 2:  # the stall
+    ts, x1, faults = [], [], set()
+    while t < t_end - DT / 2:
+        if stall and abs(t - t_stall) < DT / 2:  # the stall
             plant.step(u, min(stall, 0.05))
             if stall > 0.05:
                 plant.step(0.0, stall - 0.05)
             dt, t = stall + DT, t + stall
         out = loop.step(e1.measure(plant.x[0]), e3.measure(plant.x[2]), traj.sample(t), dt)
-        assert out.fault == ''
+        faults.add(out.fault)
         u = out.u
         plant.step(u, DT)
         t += DT
         dt = DT
-        if t > max(t_stall, 1.0):
-            worst = max(worst, abs(plant.x[0] - math.pi / 2))
-    assert abs(plant.x[0] - math.pi / 2) < 2 * 2 * math.pi / 4000
-    # bounded: d = 50 N*m swings the unpowered motor by about 0.56 rad in a 0.15 s cut (0.2 s stall)
-    assert worst < (1.0 if stall > 0.05 else 0.05)
+        ts.append(round(t / DT))
+        x1.append(plant.x[0])
+    return np.array(ts), np.array(x1), faults
+
+
+@pytest.mark.parametrize('stall', [0.03, 0.1, 0.2])
+def test_loop_rides_through_a_stall_of_the_machine_at_rest(stall):
+    """Holding pi/2 against d = 50 N*m, the loop misses its ticks for `stall` s, resumes without a
+    fault, and the link returns to the setpoint. Its excursion from the run without the stall
+    is bounded by the physics: for the first 50 ms the sim applies the last command; after that
+    the unpowered motor swings by (d/J)(s - 0.05)^2 / 2 and needs v^2 / (2 (N u_max - d)/J) more
+    to stop at 12 V (v = (d/J)(s - 0.05)). Measured: 0.6 mrad, 19 mrad and 0.80 rad."""
+    p, d, t_stall = PlantConfig(), 50.0, 2.0
+    ts, x1, faults = _stall_run(stall, t_stall)
+    base_ts, base_x1, _ = _stall_run(0.0, t_stall)
+    assert faults == {''}
+    assert abs(x1[-1] - math.pi / 2) < 2 * 2 * math.pi / 4000
+    cut = max(stall - 0.05, 0.0)
+    v = d / p.J * cut
+    swing = 0.5 * d / p.J * cut ** 2 + v ** 2 / (2 * (p.N * p.u_max - d) / p.J)
+    common, i, j = np.intersect1d(ts, base_ts, return_indices=True)
+    after = common * DT >= t_stall
+    excursion = np.abs(x1[i][after] - base_x1[j][after]).max()
+    assert excursion <= 1.5 * swing + 0.005, (excursion, swing)
+
+
+@pytest.mark.parametrize('stall', [0.03, 0.06, 0.09])
+def test_loop_rides_through_a_stall_in_the_middle_of_the_move(stall):
+    """A stall 0.3 s into the first step: no fault, no more overshoot than the run without it
+    (0.36 %) allows within 1 %, and the link settles in the 2 % band at most one shaper merge
+    (0.5 s) after the stall, plus 0.1 s (measured: 0.41-0.79 s)."""
+    t_stall = 0.3
+    ts, x1, faults = _stall_run(stall, t_stall)
+    assert faults == {''}
+    step = math.pi / 2
+    assert x1.max() - step <= 0.01 * step
+    outside = np.nonzero(np.abs(x1 - step) > 0.02 * step)[0]
+    assert ts[outside[-1]] * DT <= t_stall + stall + ShaperConfig().min_duration + 0.1
 
 
 def test_a_stall_beyond_max_dt_is_a_fault():

@@ -155,6 +155,23 @@ def test_phi2_solves_eq15_for_the_motor_angle():
     assert abs(PAPER.T3 * (dynamics(xp, 0, 0, UNSAT)[1] - PAPER.K * x2) + psi3p) > 0.1
 
 
+def test_phi1_solves_eq14_for_the_motor_velocity():
+    """On psi1 = 0 (x4 = phi1, eq. (17)) the motor angle obeys T2 psi2' + psi2 = 0, eq. (14):
+    psi2' = x4 - d(phi2)/dt, the derivative taken by central differences along the model."""
+    law = SynergeticLaw(UNSAT, PAPER)
+    ref = ReferenceSample(1.2)
+    x = [0.7, -0.4, 0.3, 0.0]
+    x[3] = law.virtual_controls(x, ref)[3]          # x4 = phi1 (phi1 does not depend on x4)
+    psi1, psi2, _, _, _, _ = law.virtual_controls(x, ref)
+    assert abs(psi1) < 1e-12
+    h = 1e-6
+    xdot = dynamics(tuple(x), 0.0, 0.0, UNSAT)
+    ahead = [xi + h * di for xi, di in zip(x, xdot)]
+    behind = [xi - h * di for xi, di in zip(x, xdot)]
+    phi2_dot = (law.virtual_controls(ahead, ref)[4] - law.virtual_controls(behind, ref)[4]) / (2 * h)
+    psi2_dot = x[3] - phi2_dot
+    np.testing.assert_allclose(PAPER.T2 * psi2_dot + psi2, 0.0, atol=1e-6)
+
 def test_unsaturated_raw_pi_step_asks_for_about_880_volts():
     """paper-notes: the first sample of a raw step asks for about 880 V. That is what the pi rad
     step (pi/2 -> -pi/2) asks; the 0 -> pi/2 step the notes name asks for half of it (458 V),
@@ -199,6 +216,16 @@ def test_adaptation_is_frozen_while_saturated_in_its_direction():
         out = law.update((0.0, 0.0, 0.0, 0.0), ref, 0.0025)
         assert out.u_unsat > 12.0 and out.saturated
     assert law.d_hat == 0.0
+
+
+def test_adaptation_goes_on_while_saturated_against_its_direction():
+    """Conditional integration, the other side: clamped at +u_max with psi1 > 0, the update
+    lowers u, so d_hat integrates as usual (d_hat' = psi1 / (gamma J))."""
+    law = SynergeticLaw(PlantConfig(), PAPER)
+    x = (0.765, 1.777, 0.169, -4.599)            # u asks for about 34 V with psi1 about 2.5
+    out = law.update(x, ReferenceSample(0.0), 0.0025)
+    assert out.saturated and out.u_unsat > 12.0 and out.psi1 > 0.0
+    np.testing.assert_allclose(law.d_hat, out.psi1 / (PAPER.gamma * PlantConfig().J) * 0.0025, rtol=1e-12)
 
 
 def test_d_hat_is_bounded_by_d_max():

@@ -13,7 +13,8 @@ velocity, acceleration, jerk and snap at both ends. For a step this is a
 rest-to-rest move to the new setpoint; for a moving reference (cos t started
 from rest at 0, a stream that starts late) it is a smooth merge onto it. The
 duration of the merge is the longest of ``min_duration`` and what the
-velocity and acceleration limits need for the size of the jump.
+velocity and acceleration limits need for the size of the jump, lengthened
+when a merge that starts in the middle of a move would exceed them.
 
 What it does not do: it does not slow down a raw reference that is itself
 smooth but infeasible (e.g. cos(10 t) with 1 rad amplitude); such a
@@ -92,12 +93,45 @@ class ReferenceShaper:
             else:
                 c0 = None
         if c0 is not None:
-            self._plan = nonic(c0, (0.0,), self.duration_for(c0[0]))
+            self._plan = self._plan_within_limits(c0)
             self._plan_t0 = t
             c = c0
         self._last_raw, self._t = raw, t
         self.last = ReferenceSample(raw[0] + c[0], raw[1] + c[1], raw[2] + c[2], raw[3] + c[3], raw[4] + c[4])
         return self.last
+
+    def _plan_within_limits(self, c0) -> Polynomial:
+        """The merge from ``c0`` to 0, long enough that its velocity and acceleration stay in the limits.
+
+        :meth:`duration_for` is exact for a merge that starts at rest. A re-plan in the middle of
+        a move starts with the velocity, acceleration and jerk of the move, and the same duration
+        can then ask for more (measured: 181 rad/s^2 against 120 for a new setpoint 0.2 s into a
+        2 rad move), so the duration grows until a check on 65 points of the merge passes, or
+        until growing it no longer helps: the part of a peak that the move's own jerk causes
+        right after the re-plan cannot be undone by a slower merge (a limit below what the
+        merge starts with is raised to that, for the same reason).
+        """
+        cfg = self.cfg
+        duration = self.duration_for(c0[0])
+        if not any(c0[1:]):
+            return nonic(c0, (0.0,), duration)     # from rest: the duration is exact
+        v_lim = max(cfg.max_velocity, abs(c0[1]))
+        a_lim = max(cfg.max_acceleration, abs(c0[2]))
+        best, best_excess = None, math.inf
+        for _ in range(8):
+            plan = nonic(c0, (0.0,), duration)
+            v_peak = a_peak = 0.0
+            for i in range(65):
+                _, v, a, _, _ = plan.sample(duration * i / 64)
+                v_peak, a_peak = max(v_peak, abs(v)), max(a_peak, abs(a))
+            excess = max(v_peak / v_lim, a_peak / a_lim)
+            if excess > 0.98 * best_excess:
+                break                       # longer no longer helps: keep the shorter one
+            best, best_excess = plan, excess
+            if excess <= 1.0:
+                break
+            duration *= min(2.0, max(1.1, v_peak / v_lim, math.sqrt(a_peak / a_lim)))
+        return best
 
     def _correction(self, t: float) -> tuple:
         plan = self._plan
