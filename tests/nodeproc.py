@@ -25,6 +25,7 @@ Use in a test module::
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -220,21 +221,30 @@ def procs(tmp_path):
         yield p
 
 
-def skip_if_stalled(state_messages: Iterable) -> None:
-    """Skip the test if the controller latched ``bad_dt`` in these ``/fjm/controller_state`` messages.
+def skip_if_stalled(state_items: Iterable) -> None:
+    """Skip the test if the machine stalled the controller into ``bad_dt``; fail if it did not.
 
-    ControlLoop refuses a period longer than ControlLoop.MAX_DT (0.25 s): the machine stalled
-    the controller, which then outputs 0 V until re-enabled -- by design. A shared VM does
-    that now and then; the run then shows nothing about what the test checks.
+    ``state_items``: ``(t_wall, t_mono, msg)`` of ``/fjm/controller_state`` (a
+    :meth:`Recording.snapshot`, or a :class:`Recording`). ControlLoop refuses a period longer
+    than ControlLoop.MAX_DT (0.25 s): the controller then outputs 0 V until re-enabled -- by
+    design. A shared VM does that now and then, and the run then shows nothing about what the
+    test checks. It is a stall only if this process, too, saw the controller's messages stop
+    for about that long before the faulted one; a ``bad_dt`` without that gap is a bug.
     """
-    msgs = list(state_messages)
-    if not msgs:
+    items = list(state_items.snapshot() if isinstance(state_items, Recording) else state_items)
+    if not items:
         return
-    fields = msgs[-1].layout.dim[0].label.split(',')
+    fields = items[-1][2].layout.dim[0].label.split(',')
     i_fault, i_period = fields.index('fault'), fields.index('period')
-    if any(m.data[i_fault] == 5.0 for m in msgs):
-        longest = max(m.data[i_period] for m in msgs)
-        pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
+    first = next((k for k, (_, _, m) in enumerate(items) if m.data[i_fault] == 5.0), None)
+    if first is None:
+        return
+    longest = max(m.data[i_period] for _, _, m in items)
+    gap = items[first][1] - items[first - 1][1] if first > 0 else math.inf
+    if gap < 0.2:
+        pytest.fail(f'the controller latched bad_dt (longest tick {longest * 1e3:.0f} ms) but its '
+                    f'messages kept coming (gap {gap * 1e3:.0f} ms): not a stall of the machine')
+    pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
 
 
 def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 30.0,

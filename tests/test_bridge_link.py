@@ -311,10 +311,10 @@ def test_corrupted_streams_publish_zero_wrong_values(seed, rate, resets):
         if block:
             mcu.reset()
         frames = [mcu.hello_frame()]
-        for _ in range(150):
+        for i in range(150):
             s = mcu.state(dlink=rng.randint(-20, 20), dmotor=rng.randint(-60, 60))
             frames.append(p.encode(s))
-            if rng.random() < 0.01:
+            if i % 25 == 24 or rng.random() < 0.01:   # periodic HELLO, as the firmware sends it
                 frames.append(mcu.hello_frame())
         stream = _corrupt(b''.join(frames), rng, rate)
         pos = 0
@@ -336,8 +336,14 @@ def test_corrupted_streams_publish_zero_wrong_values(seed, rate, resets):
     for boot, smps in by_boot.items():
         offsets = {round(s.link_angle / link.cfg.link_encoder.resolution) - s.state.link_counts for s in smps}
         assert len(offsets) == 1, f'boot {boot}: angle not a fixed offset of the counts'
-    if rate <= 1e-3:   # a lost HELLO costs the frames up to the next one: the fake MCU does not answer requests
+    # and the link is not simply dropping everything: a lost HELLO costs the frames up to the
+    # next one (the fake MCU does not answer requests; it repeats HELLO every 25 frames), so
+    # the share falls with the rate; at 5e-2 and 0.2 a frame of ~20 bytes is seldom intact, and
+    # those cases only show that nothing raises or gets through
+    if rate <= 1e-3:
         assert len(published) >= 0.5 * len(mcu.sent)
+    elif rate <= 1e-2:
+        assert len(published) >= 0.3 * len(mcu.sent)
 
 
 def test_a_silent_open_port_is_to_be_reopened():

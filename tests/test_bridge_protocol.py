@@ -10,6 +10,7 @@ from __future__ import annotations
 import binascii
 import dataclasses
 import random
+import struct
 import subprocess
 from pathlib import Path
 
@@ -57,6 +58,7 @@ def _crc_reference(data: bytes) -> int:
 
 
 # -- CRC, framing, the shared vectors --------------------------------------------------------
+
 
 def test_crc_is_ccitt_false_with_the_published_check_value():
     assert p.crc16(b'123456789') == 0x29B1
@@ -121,6 +123,7 @@ def test_frame_lengths_match_the_link_budget_in_protocol_md():
 
 # -- round trip ------------------------------------------------------------------------------
 
+
 @given(messages)
 def test_every_message_survives_the_round_trip(msg):
     frame = p.encode(msg)
@@ -152,6 +155,7 @@ def test_command_from_volts_clamps_and_refuses_non_finite(volts, enable, u_mv, f
 
 # -- fuzz: the decoder never raises, never accepts a damaged frame, resyncs ------------------
 
+
 @FUZZ
 @given(st.binary(max_size=600), st.lists(st.integers(1, 50), max_size=20))
 def test_random_bytes_never_raise_and_only_literal_frames_come_out(data, cuts):
@@ -168,6 +172,32 @@ def test_random_bytes_never_raise_and_only_literal_frames_come_out(data, cuts):
     s = dec.stats
     assert s.frames == len(out)
     assert s.bytes == len(data)
+
+
+@FUZZ
+@given(st.lists(st.one_of(st.binary(max_size=40), mcu_messages), max_size=25), st.integers(1, 50))
+def test_frames_among_random_bytes_come_out_and_nothing_else(parts, cut):
+    """Real frames spliced between random bytes: each one that starts after a delimiter (or at
+    the start) decodes, to the message that was sent; nothing else comes out but literal frames."""
+    stream, expected, boundary = b'', [], True
+    for part in parts:
+        if isinstance(part, bytes):
+            stream += part
+            boundary = part.endswith(b'\x00') if part else boundary
+        else:
+            stream += p.encode(part)
+            if boundary:
+                expected.append(part)
+            boundary = True
+    dec = p.Decoder()
+    out = []
+    for pos in range(0, len(stream), cut):
+        out += dec.feed(stream[pos:pos + cut])
+    chunks = set(stream.split(b'\x00')[:-1])
+    for msg in out:
+        assert p.encode(msg)[:-1] in chunks
+    for msg in expected:
+        assert msg in out
 
 
 @FUZZ
@@ -250,6 +280,7 @@ def test_host_decoder_refuses_host_to_mcu_messages():
 
 # -- C and Python agree ----------------------------------------------------------------------
 
+
 @pytest.fixture(scope='module')
 def c_codec():
     tool = FIRMWARE / 'build' / 'fjm_codec'
@@ -320,3 +351,19 @@ def test_c_stream_decoder_resyncs_like_python(c_codec):
     assert [[str(v) for v in _fields(m)] for m in py] == c_msgs
     assert len(c_errors) == dec.stats.errors > 0
     assert 20 <= len(py) < len(msgs) and _is_subsequence(py, msgs)
+
+
+def test_the_worked_examples_of_protocol_md():
+    """PROTOCOL.md section 7, byte for byte (written by hand from the spec, not by this codec)."""
+    cmd = p.Command(seq=1, u_mv=12000, flags=p.CMD_ENABLE)
+    assert p.encode(cmd) == bytes.fromhex('04 81 01 01 05 e0 2e 6b 96 00')
+    assert p.crc16(bytes.fromhex('81 01 01 00 e0 2e')) == 0x966B
+    state = p.State(boot=1, seq=42, t_us=2_500_000, link_counts=1000, motor_counts=800, cmd_seq=41,
+                    u_mv=3456, flags=p.FLAG_ENABLED)
+    payload = bytes.fromhex('01 01 2a 00 a0 25 26 00 e8 03 00 00 20 03 00 00 29 00 80 0d 01')
+    # the STATE layout of section 3, packed field by field with struct, little-endian
+    assert payload == struct.pack('<BBHIiiHhB', 0x01, 1, 42, 2_500_000, 1000, 800, 41, 3456, 0x01)
+    assert p.crc16(payload) == 0x3C2B
+    assert p.encode(state) == bytes.fromhex(
+        '04 01 01 2a 04 a0 25 26 03 e8 03 01 03 20 03 01 02 29 06 80 0d 01 2b 3c 00')
+    assert p.decode(p.encode(state)[:-1]) == state

@@ -99,15 +99,15 @@ def test_tracking_scenario_fills_the_tracking_fields(tmp_path):
     assert not list(tmp_path.glob('*.png'))
 
 
-@pytest.mark.parametrize('trajectory', [
-    {'kind': 'smooth-steps', 'steps': [[0.5, 'pi/4']], 'move_duration': 0.6},
-    {'kind': 'rest-to-rest', 'goal': 1.0, 'duration': 0.6, 't0': 0.3},
+@pytest.mark.parametrize('trajectory, goal', [
+    ({'kind': 'smooth-steps', 'steps': [[0.5, 'pi/4']], 'move_duration': 0.6}, math.pi / 4),
+    ({'kind': 'rest-to-rest', 'goal': 1.0, 'duration': 0.6, 't0': 0.3}, 1.0),
 ])
-def test_smooth_setpoint_is_reached(trajectory):
+def test_smooth_setpoint_is_reached(trajectory, goal):
     """A smooth setpoint through the shaper ends where the setpoint ends (not frozen on the way)."""
     res = experiment.run_experiment({'duration': 2.5, 'trajectory': trajectory}, measurement='exact')
     d = res.data
-    goal = d['x_sp'][-1]
+    np.testing.assert_allclose(d['x_sp'][-1], goal, atol=1e-12)
     late = d['t'] > 1.5
     np.testing.assert_allclose(d['x_ref'][late], goal, atol=1e-9)
     np.testing.assert_allclose(d['x1'][-1], goal, atol=1e-3)

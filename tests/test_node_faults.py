@@ -65,13 +65,13 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         i_u = fields.index('u_applied')
         # the controller holds the link against 50 N*m: the motor gets a clearly non-zero voltage
         ok = probe.wait_for(lambda: abs(true.last().data[i_u]) > 1.0, timeout=5)
-        skip_if_stalled(state.messages())
+        skip_if_stalled(state)
         assert ok
         ctl.kill()
         time.sleep(0.5)
         assert sim.alive()
         js_items, true_items, st_items = js.snapshot(), true.snapshot(), state.snapshot()
-    skip_if_stalled(m for _, _, m in st_items)
+    skip_if_stalled(st_items)
     # when the controller's last tick ran (host clock): the stamp of the sample it used plus
     # the sample's age at the tick (the delivery before it is left out: it can only add)
     cf = st_items[-1][2].layout.dim[0].label.split(',')
@@ -138,7 +138,7 @@ def _start_controller(procs, probe, stale_timeout):
     pt = JointTrajectoryPoint(positions=[0.3])
     probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
     ok = probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=5)
-    skip_if_stalled(state.messages())
+    skip_if_stalled(state)
     assert ok, 'no voltage before the fault'
     return enc, u, state, diag
 
@@ -165,7 +165,7 @@ def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs)
         assert probe.wait_for(lambda: any(s.level == DiagnosticStatus.ERROR
                                           for s in _controller_status(diag, t_stop)), timeout=3), \
             'no ERROR on /diagnostics'
-        skip_if_stalled(m for _, t, m in state.snapshot() if t < t_stop + stale)
+        skip_if_stalled(item for item in state.snapshot() if item[1] < t_stop + stale)
         err = [s for s in _controller_status(diag, t_stop) if s.level == DiagnosticStatus.ERROR][0]
         assert 'stale' in err.message
         values = {kv.key: kv.value for kv in err.values}

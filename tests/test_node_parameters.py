@@ -70,7 +70,7 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     f = _fields(state)
     i_sat, i_unsat, i_en = f.index('saturated'), f.index('u_unsat'), f.index('enabled')
     time.sleep(0.5)
-    skip_if_stalled(state.messages())
+    skip_if_stalled(state)
     held = [m.data for m in u.messages()[-200:]]
     # holding against 50 N*m needs about -50/30 V: more than the 1 V limit set below
     assert sum(held) / len(held) < -1.2, f'mean u {sum(held) / len(held):.2f} V'
@@ -80,7 +80,7 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     assert res[0].successful, res[0].reason
     assert probe.get_parameters('synergetic', ['plant.u_max']) == {'plant.u_max': 1.0}
     time.sleep(0.5)
-    skip_if_stalled(state.messages())
+    skip_if_stalled(state)
     after = [m.data for _, t, m in u.snapshot() if t > t_set + 0.02]
     assert len(after) > 100
     assert max(abs(v) for v in after) <= 1.0 + 1e-12
@@ -97,7 +97,7 @@ def test_reset_forgets_the_disturbance_estimate(stack):
     i_d = _fields(state).index('d_hat')
     # d_hat adapts towards the 50 N*m the sim applies
     ok = probe.wait_for(lambda: state.last().data[i_d] > 5.0, timeout=5)
-    skip_if_stalled(state.messages())
+    skip_if_stalled(state)
     assert ok, f'd_hat = {state.last().data[i_d]:.2f} N*m'
     res = probe.call(Trigger, '/synergetic/reset', Trigger.Request())
     t_reset = time.monotonic()

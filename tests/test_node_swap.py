@@ -82,7 +82,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
             hist = list(plant.history)
         assert ctl.alive()
         rows = _state(state, t_sent)
-        skip_if_stalled(state.messages())
+        skip_if_stalled(state)
     end = hist[-1][0]
     last = [x for t, x in hist if t > end - 0.5]
     assert len(last) > 50
@@ -134,7 +134,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         traj = [(t - t_traj, s) for t, s in _state(state, t_traj)]
         with plant.lock:
             x1 = plant.history[-1][1]
-        skip_if_stalled(m for _, t, m in state.snapshot() if t >= t_sent)
+        skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)
     # after the shaper's 0.5 s merge the reference is the stream extrapolated at 0.2 rad/s: between
     # two ticks it grows by 0.2 rad/s times the controller's own measured periods in between
     late = [s for tau, s in ramp if tau > 0.9]

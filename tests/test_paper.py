@@ -65,6 +65,7 @@ def test_plain_differencing_chatters_as_the_notes_say():
     total variation of about 26 000 V (we measure 4.8 / 4.7 V and 25 600 V)."""
     res = run(smooth_steps(0.5), measurement='encoder', estimator='difference', shaper=False,
               parameters={'motor_encoder.counts_per_rev': 4000})
+    assert len(res.metrics['segments']) == 2
     for seg in res.metrics['segments']:
         assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= 0.45
         assert 3.5 < seg['u_rms_V'] < 6.0
@@ -85,6 +86,7 @@ def test_case1_exact_states_smooth_reference_as_the_notes():
     |e_ss| <= 0.5 mrad, |u| <= 10.2 V, total variation of u about 72 V. We measure the same but
     for e_ss on the first step, 0.55 mrad (held against 0.6)."""
     res = run(smooth_steps(0.5), measurement='exact', shaper=False)
+    assert len(res.metrics['segments']) == 2
     for seg in res.metrics['segments']:
         assert 0.40 <= seg['settling_time_s'] <= 0.44
         assert seg['overshoot_pct'] <= 0.2
@@ -120,6 +122,7 @@ def test_raw_steps_without_the_shaper_diverge(scenario, adaptation, d):
     sc = dataclasses.replace(load_scenario(scenario), disturbance=lambda t: d)
     res = run_experiment(sc, measurement='exact', shaper=False, plots=False,
                          parameters={'synergetic.adaptation': adaptation})
+    assert len(res.metrics['segments']) == (2 if scenario == 'paper-step' else 1)
     assert all(seg['settling_time_s'] is None for seg in res.metrics['segments'])
     assert np.nanmax(np.abs(res.data['x1'])) > 2 * math.pi
 
@@ -237,6 +240,7 @@ def test_pid_baseline_settles_with_more_overshoot_and_error():
     and holds the setpoint closer."""
     pid = run('paper-step', controller='pid', measurement='encoder').metrics['segments']
     syn = run('paper-step', measurement='encoder').metrics['segments']
+    assert len(pid) == len(syn) == 2
     for p, s in zip(pid, syn):
         assert p['settling_time_s'] is not None and p['settling_time_s'] < 1.0
         assert abs(p['steady_state_error_rad']) < 5e-3

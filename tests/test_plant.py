@@ -108,8 +108,10 @@ def test_encoder_quantisation_error_is_bounded(cpr, direction, phase):
     err = np.array([enc.measure(a) - a for a in angles])
     if phase == 0.5:
         assert np.abs(err).max() <= q / 2 + 1e-12
-    else:
-        assert np.abs(err).max() < q + 1e-12
+    else:   # a floor quantiser in the counting direction: the reading lags by [0, 1) count
+        e = err * direction
+        assert e.max() <= 1e-12 and e.min() > -q - 1e-12
+        assert e.min() < -0.9 * q          # and it does lag, by up to a count
     # counts go the configured way and the offset is the angle of count 0
     assert (enc.counts(1.0) - enc.counts(0.5)) * direction > 0
     assert enc.angle(0) == pytest.approx(0.1)
@@ -127,3 +129,16 @@ def test_difference_velocity_of_a_ramp():
     out = [v.update(0.3 * k * 0.0025, k * 0.0025) for k in range(20)]
     assert out[0] == 0.0
     np.testing.assert_allclose(out[5:], 0.3, rtol=1e-9)
+
+
+@pytest.mark.parametrize('window', [1, 4, 8])
+def test_difference_velocity_spans_its_window(window):
+    """On theta = t^2 the backward difference over w samples is (t_n^2 - t_(n-w)^2) / (w dt)
+    = 2 t_n - w dt: it depends on the window, which a ramp would not show."""
+    dt = 0.0025
+    v = DifferenceVelocity(window=window)
+    for n in range(40):
+        t = n * dt
+        out = v.update(t * t, t)
+        if n >= window:
+            assert out == pytest.approx(2 * t - window * dt, rel=1e-9)

@@ -51,11 +51,19 @@ def test_a_raw_step_becomes_a_smooth_move_within_the_limits(goal, start):
 
 
 def test_shaped_reference_derivatives_are_consistent():
-    """Velocity, acceleration, jerk of the output are the time derivatives of its position."""
+    """Velocity, acceleration, jerk and snap of the output are the time derivatives of its position
+    (the snap away from the ends of the merges, 0.3 s and 0.8 s, where the next derivative has a
+    kink that central differences smear); the snap does not jump at the re-plan."""
     ts, out = shaped(StepSequence([(0.0, 1.0), (0.3, -0.5)]), 1.5)
-    for k in range(3):
-        numeric = np.gradient(out[:, k], DT)
-        np.testing.assert_allclose(numeric[2:-2], out[2:-2, k + 1], atol=2e-2 * np.abs(out[:, k + 1]).max())
+    keep = slice(2, -2)
+    away = (np.abs(ts - 0.3) > 2.5 * DT) & (np.abs(ts - 0.8) > 2.5 * DT)
+    for k in range(4):
+        numeric = np.gradient(out[:, k], DT)[keep]
+        m = away[keep] if k == 3 else np.ones(numeric.size, bool)
+        np.testing.assert_allclose(numeric[m], out[keep, k + 1][m], atol=2e-2 * np.abs(out[:, k + 1]).max())
+    dsnap = np.abs(np.diff(out[:, 4]))
+    at_replan = dsnap[np.abs(ts[1:] - 0.3) < 1.5 * DT].max()
+    assert at_replan <= dsnap[np.abs(ts[1:] - 0.3) > 2.5 * DT].max()
 
 
 def test_shaper_merges_onto_a_moving_reference_and_then_passes_it_through():

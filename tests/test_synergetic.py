@@ -172,6 +172,7 @@ def test_phi1_solves_eq14_for_the_motor_velocity():
     psi2_dot = x[3] - phi2_dot
     np.testing.assert_allclose(PAPER.T2 * psi2_dot + psi2, 0.0, atol=1e-6)
 
+
 def test_unsaturated_raw_pi_step_asks_for_about_880_volts():
     """paper-notes: the first sample of a raw step asks for about 880 V. That is what the pi rad
     step (pi/2 -> -pi/2) asks; the 0 -> pi/2 step the notes name asks for half of it (458 V),
@@ -206,6 +207,21 @@ def test_bad_input_gives_zero_volts_and_a_flag_never_nan(x, ref, dt):
         assert law.d_hat == 3.0  # a bad sample does not move the estimate
     else:
         assert abs(out.u) <= 12.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=st.tuples(st.floats(-3.0, 3.0), st.floats(-20.0, 20.0), st.floats(-3.0, 3.0), st.floats(-50.0, 50.0)),
+       ref=st.tuples(st.floats(-3.0, 3.0), st.floats(-5.0, 5.0), st.floats(-50.0, 50.0), st.floats(-500.0, 500.0),
+                     st.floats(-5e3, 5e3)))
+def test_finite_input_gives_a_finite_bounded_voltage_and_no_fault(x, ref):
+    """The other side of the bad-input test: any finite state and reference in a wide range give
+    a finite voltage within +-u_max, no fault flag, and u = clamp(u_unsat)."""
+    law = SynergeticLaw(PlantConfig(), PAPER)
+    out = law.update(x, ref, 0.0025)
+    assert out.fault == ''
+    assert math.isfinite(out.u_unsat) and abs(out.u) <= 12.0
+    assert out.u == max(-12.0, min(12.0, out.u_unsat))
+    assert out.saturated == (abs(out.u_unsat) > 12.0)
 
 
 def test_adaptation_is_frozen_while_saturated_in_its_direction():
