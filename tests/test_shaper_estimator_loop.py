@@ -215,16 +215,21 @@ def test_config_dataclasses_are_immutable():
         PlantConfig().k = 3.0
 
 
-def _stall_run(stall, t_stall, t_end=5.0):
-    """Case 1's first step with the loop missing its ticks for ``stall`` s from ``t_stall``
-    (0 = no stall) while the sim applies the last command, then 0 V after its 50 ms timeout.
-    Returns the times (s) and true link angles (rad) after each tick, and the last fault."""
+def _case1_first_step():
+    """Plant (d = 50 N*m), encoders, loop and the 0 -> pi/2 step of case 1, from rest at 0."""
     p = PlantConfig()
     plant = Plant(p, disturbance=lambda t: 50.0)
     e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
     loop = ControlLoop(p, SynergeticConfig())
     loop.reset(0.0, 0.0)
-    traj = StepSequence([(0.0, math.pi / 2)])
+    return plant, e1, e3, loop, StepSequence([(0.0, math.pi / 2)])
+
+
+def _stall_run(stall, t_stall, t_end=5.0):
+    """Case 1's first step with the loop missing its ticks for ``stall`` s from ``t_stall``
+    (0 = no stall) while the sim applies the last command, then 0 V after its 50 ms timeout.
+    Returns the tick indices, the true link angles (rad) after each tick, and the set of faults."""
+    plant, e1, e3, loop, traj = _case1_first_step()
     dt, t, u = DT, 0.0, 0.0
     ts, x1, faults = [], [], set()
     while t < t_end - DT / 2:
@@ -289,12 +294,7 @@ def _late_sample_run(fresh_flag: bool, late_at: float = 0.3):
     """Case 1's first step; at ``late_at`` s one sample is late, so the tick gets the previous
     angles again (as the controller node does when its publisher is a little late).
     Returns the largest tick-to-tick change of u around that tick and elsewhere in the move (V)."""
-    p = PlantConfig()
-    plant = Plant(p, disturbance=lambda t: 50.0)
-    e1, e3 = Encoder.from_config(p.link_encoder), Encoder.from_config(p.motor_encoder)
-    loop = ControlLoop(p, SynergeticConfig())
-    loop.reset(0.0, 0.0)
-    traj = StepSequence([(0.0, math.pi / 2)])
+    plant, e1, e3, loop, traj = _case1_first_step()
     t, u, prev = 0.0, 0.0, (0.0, 0.0)
     jumps = []
     while t < 0.6:
