@@ -258,18 +258,17 @@ def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 30.0
     still fails the test. ``state`` records ``/fjm/controller_state``.
     """
     from std_srvs.srv import SetBool
+    from fjm_controller.runner import controller_status
     end = time.monotonic() + timeout
     reenabled = 0
     while True:
         state.clear()
         if not probe.wait_for(lambda: len(state) >= 20, max(0.0, end - time.monotonic())):
             raise AssertionError(f'{node} not driving the motor within {timeout} s')
-        fields = state.last().layout.dim[0].label.split(',')
-        i_fault, i_enabled = fields.index('fault'), fields.index('enabled')
-        recent = state.messages()[-10:]
-        if all(m.data[i_fault] == 0.0 and m.data[i_enabled] == 1.0 for m in recent):
+        recent = [controller_status(m) for m in state.messages()[-10:]]
+        if all(st['fault'] == 0.0 and st['enabled'] == 1.0 for st in recent):
             return
-        if any(m.data[i_fault] != 0.0 for m in recent):
+        if any(st['fault'] != 0.0 for st in recent):
             if reenabled == attempts:
                 raise AssertionError(f'{node} keeps faulting before the test begins')
             probe.sleep(0.3)   # let the plant's stream settle first

@@ -20,7 +20,8 @@ subscribes ``/fjm/reference`` (trajectory_msgs/JointTrajectory, joint_names must
 publishes ``/fjm/motor_voltage`` (std_msgs/Float64): u in V, clamped to +-``plant.u_max``;
     0 V while waiting, disabled or after a fault.
 publishes ``/fjm/disturbance_estimate`` (std_msgs/Float64): d_hat in N*m.
-publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick. The
+publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick (a tick held
+    for a late sample once more when the sample runs it). The
     layout's ``dim[0].label`` lists the fields, comma-separated, in this order:
 
     ==============  ==========  ====================================================
