@@ -3,9 +3,16 @@
 Every process a test starts inherits this environment, so nodes never leave
 the loopback interface and two test sessions on one machine never see each
 other's topics.
+
+``FJM_TEST_LOAD=N`` runs the session beside N CPU-bound processes (a busy loop each, started
+here and ended by PID when the session ends), as a laptop with a browser and a compiler beside
+the stack: ``FJM_TEST_LOAD=1 make test``.
 """
 
 import os
+import signal
+import subprocess
+import sys
 import tempfile
 
 import pytest
@@ -25,9 +32,30 @@ def pytest_configure(config):
         config._fjm_domain_lock = lock
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='fjm-roslog-'))
     os.environ.setdefault('MPLBACKEND', 'Agg')
+    config._fjm_load = _start_load(int(os.environ.get('FJM_TEST_LOAD', '0') or 0))
+
+
+def _start_load(n: int) -> list:
+    """N busy processes, each in its own process group, not inheriting pytest's stdio."""
+    return [subprocess.Popen([sys.executable, '-c', 'while True: pass'], start_new_session=True,
+                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for _ in range(max(0, n))]
+
+
+def pytest_report_header(config):
+    load = getattr(config, '_fjm_load', [])
+    if load:
+        return f'fjm: {len(load)} CPU-bound process(es) beside the tests (FJM_TEST_LOAD), pids ' + \
+            ', '.join(str(p.pid) for p in load)
 
 
 def pytest_unconfigure(config):
+    for proc in getattr(config, '_fjm_load', []):
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
     lock = getattr(config, '_fjm_domain_lock', None)
     if lock:
         try:

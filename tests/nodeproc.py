@@ -248,32 +248,25 @@ def skip_if_stalled(state_items: Iterable) -> None:
 
 
 def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 30.0,
-                       node: str = '/synergetic', attempts: int = 5) -> None:
-    """Wait until the controller drives the motor; re-enable it after a start-up fault.
+                       node: str = '/synergetic') -> None:
+    """Wait until the controller drives the motor: ten state messages in a row enabled, no fault.
 
-    While a stack comes up on this 2-core machine, a start-up stall can starve the controller
-    of ``/joint_states`` for its stale timeout; it then latches a fault and holds 0 V until
-    ``~/enable`` (by design). Before a test sends its first reference the plant rests, so
-    re-enabling there is what a user would do, and what ``fjm-run`` does. A fault after that
-    still fails the test. ``state`` records ``/fjm/controller_state``.
+    Nothing is re-enabled here: a start-up stall of a loaded machine is a transient fault that the
+    controller recovers from by itself (fault_policy recover). A latched fault fails at once.
+    ``state`` records ``/fjm/controller_state``.
     """
-    from std_srvs.srv import SetBool
-    from fjm_controller.runner import controller_status
+    from fjm_controller.runner import FAULTS, TRANSIENT_CODES, controller_status
     end = time.monotonic() + timeout
-    reenabled = 0
     while True:
         state.clear()
-        if not probe.wait_for(lambda: len(state) >= 20, max(0.0, end - time.monotonic())):
+        if not probe.wait_for(lambda: len(state) >= 10, max(0.0, end - time.monotonic())):
             raise AssertionError(f'{node} not driving the motor within {timeout} s')
         recent = [controller_status(m) for m in state.messages()[-10:]]
         if all(st['fault'] == 0.0 and st['enabled'] == 1.0 for st in recent):
             return
-        if any(st['fault'] != 0.0 for st in recent):
-            if reenabled == attempts:
-                raise AssertionError(f'{node} keeps faulting before the test begins')
-            probe.sleep(0.3)   # let the plant's stream settle first
-            probe.call(SetBool, f'{node}/enable', SetBool.Request(data=True))
-            reenabled += 1
+        latched = [int(st['fault']) for st in recent if st['fault'] and int(st['fault']) not in TRANSIENT_CODES]
+        if latched:
+            raise AssertionError(f'{node} latched a fault before the test began: {FAULTS.get(latched[0])}')
 
 
 # --- the in-test node -----------------------------------------------------------------------

@@ -2,9 +2,11 @@
 
 * the controller dies (SIGKILL) -> the sim applies 0 V once the command timeout has passed;
 * commands beyond +-u_max or NaN -> the sim applies +-u_max or 0 V;
-* /joint_states stops -> the controller outputs 0 V, reports ERROR, and stays at 0 V until
-  ``~/enable`` true;
-* a NaN measurement -> 0 V, latched.
+* /joint_states stops -> a transient fault: 0 V, WARN, and the controller resumes by itself once
+  samples flow again, from their measured motion; with ``fault_policy: latch``, or repeated faster
+  than ``max_transients`` allows, it latches (ERROR) until ``~/enable`` true;
+* a NaN measurement, a jump no joint can make, an angle beyond the URDF limits -> 0 V, latched;
+* a reference beyond the soft limits -> clamped, and /diagnostics says so.
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ def _sim_clock_offset(js_items, true_items) -> float:
     return votes.most_common(1)[0][0]
 
 
+def true_items_t0(true, t_mono: float) -> float:
+    """Sim time of the first /fjm/sim/true_state received after ``t_mono``."""
+    return next((m.data[0] for _, t, m in true.snapshot() if t >= t_mono), math.inf)
+
+
 def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     sim = procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
     ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
@@ -60,17 +67,28 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: len(state) > 400, 30, 'the controller to run')
+        wait_until_driving(probe, state)
         fields = true.last().layout.dim[0].label.split(',')
         assert fields == ['t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd']
         i_u = fields.index('u_applied')
-        # the controller holds the link against 50 N*m: the motor gets a clearly non-zero voltage
+        # the controller moves the link to 0.5 rad and holds it against 50 N*m (d acts while the
+        # drive outputs a voltage): the motor gets a clearly non-zero voltage
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
+                                                        points=[JointTrajectoryPoint(positions=[0.5])]))
         ok = probe.wait_for(lambda: abs(true.last().data[i_u]) > 1.0, timeout=5)
         skip_if_stalled(state)
         assert ok
         ctl.kill()
-        time.sleep(0.5)
+        t_kill = time.monotonic()
+        # the unpowered motor gets no disturbance: the link only sways under gravity, within
+        # the URDF limits (before, d = 50 N*m spun it away at hundreds of rad/s)
+        assert probe.wait_for(lambda: true.last().data[0] > true_items_t0(true, t_kill) + 2.0, timeout=20)
         assert sim.alive()
         js_items, true_items, st_items = js.snapshot(), true.snapshot(), state.snapshot()
+    i_x1, i_x2, i_d = fields.index('x1'), fields.index('x2'), fields.index('d')
+    late = [m.data for _, t, m in true_items if t > t_kill + 0.5]
+    assert late and all(abs(x[i_x1]) < 6.2832 and abs(x[i_x2]) < 30.0 for x in late)
+    assert all(x[i_d] == 0.0 and x[i_u] == 0.0 for x in late)
     skip_if_stalled(st_items)
     # when the controller's last tick ran (host clock): the stamp of the sample it used plus
     # the sample's age at the tick (the delivery before it is left out: it can only add)
@@ -110,6 +128,7 @@ class FakeEncoders:
     def __init__(self, probe: Probe):
         self.link = 0.0
         self.motor = 0.0
+        self.velocity = 0.0         # rad/s of both angles while running
         self.running = True
         self.published: list[float] = []     # monotonic receipt-side times of the samples sent
         self._pub = probe.publisher('/joint_states', JointState)
@@ -120,13 +139,15 @@ class FakeEncoders:
     def _tick(self) -> None:
         if not self.running:
             return
+        self.link += self.velocity * PERIOD
+        self.motor += self.velocity * PERIOD
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link, self.motor, 0.0, 0.0, self._msg)
         self._pub.publish(self._msg)
         self.published.append(time.monotonic())
 
 
-def _start_controller(procs, probe, stale_timeout):
-    procs.start('synergetic', params_files=FILES, params={'stale_timeout': stale_timeout})
+def _start_controller(procs, probe, stale_timeout, **params):
+    procs.start('synergetic', params_files=FILES, params={'stale_timeout': stale_timeout, **params})
     enc = FakeEncoders(probe)
     u = probe.subscribe('/fjm/motor_voltage', Float64)
     state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
@@ -151,44 +172,80 @@ def _controller_status(diag, since):
     return out
 
 
-def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs):
-    stale = 0.05
-    with Probe('stale_probe') as probe:
-        enc, u, state, diag = _start_controller(procs, probe, stale)
-        # the count so far, once running (a start-up stall may have latched one, re-enabled)
-        t_ready = time.monotonic()
-        assert probe.wait_for(lambda: _controller_status(diag, t_ready), timeout=3), 'no /diagnostics'
-        before = {kv.key: kv.value for kv in _controller_status(diag, t_ready)[-1].values}
-        enc.running = False
-        t_stop = time.monotonic()
-        last_sample = enc.published[-1]
-        assert probe.wait_for(lambda: any(s.level == DiagnosticStatus.ERROR
-                                          for s in _controller_status(diag, t_stop)), timeout=3), \
-            'no ERROR on /diagnostics'
-        skip_if_stalled(item for item in state.snapshot() if item[1] < t_stop + stale)
-        err = [s for s in _controller_status(diag, t_stop) if s.level == DiagnosticStatus.ERROR][0]
-        assert 'stale' in err.message
-        values = {kv.key: kv.value for kv in err.values}
-        assert int(values['stale_events']) == int(before['stale_events']) + 1
-        volts = [(t, m.data) for _, t, m in u.snapshot() if t > t_stop]
-        first_zero = next(t for t, v in volts if v == 0.0)
-        # 0 V once stale_timeout has passed without a sample: not before (delays only add) ...
-        assert first_zero - last_sample >= stale
-        # ... and within a couple of ticks after, plus the time the controller itself stalled,
-        # which does not count against the publisher (its ticks show it)
-        i_period = state.last().layout.dim[0].label.split(',').index('period')
-        slept = sum(m.data[i_period] - PERIOD for _, t, m in state.snapshot()
-                    if last_sample < t <= first_zero + 0.01 and m.data[i_period] > 2 * PERIOD)
-        assert first_zero - last_sample <= stale + slept + 2 * PERIOD + 0.02
-        assert all(v == 0.0 for t, v in volts if t >= first_zero)
-        f = state.last().layout.dim[0].label.split(',')
-        assert state.last().data[f.index('fault')] == 1.0
-        assert state.last().data[f.index('enabled')] == 0.0
+def _values(status) -> dict:
+    return {kv.key: kv.value for kv in status.values}
 
+
+def _field(state, name):
+    return state.last().data[state.last().layout.dim[0].label.split(',').index(name)]
+
+
+def _stop_samples(probe, enc, diag, state, u, stale):
+    """Stop the encoders; check 0 V from stale_timeout after the last sample (plus the controller's
+    own stalls, which do not count against the publisher). Returns (t_stop, the status in force)."""
+    t_ready = time.monotonic()
+    assert probe.wait_for(lambda: _controller_status(diag, t_ready), timeout=3), 'no /diagnostics'
+    before = _values(_controller_status(diag, t_ready)[-1])
+    enc.running = False
+    t_stop = time.monotonic()
+    last_sample = enc.published[-1]
+    assert probe.wait_for(lambda: any(s.level != DiagnosticStatus.OK for s in _controller_status(diag, t_stop)),
+                          timeout=3), 'no WARN/ERROR on /diagnostics'
+    skip_if_stalled(item for item in state.snapshot() if item[1] < t_stop + stale)
+    status = [s for s in _controller_status(diag, t_stop) if s.level != DiagnosticStatus.OK][0]
+    assert 'stale' in status.message
+    assert int(_values(status)['stale_events']) == int(before['stale_events']) + 1
+    volts = [(t, m.data) for _, t, m in u.snapshot() if t > t_stop]
+    first_zero = next(t for t, v in volts if v == 0.0)
+    # 0 V once stale_timeout has passed without a sample: not before (delays only add) ...
+    assert first_zero - last_sample >= stale
+    # ... and within a couple of ticks after, plus the time the controller itself stalled,
+    # which does not count against the publisher (its ticks show it)
+    i_period = state.last().layout.dim[0].label.split(',').index('period')
+    slept = sum(m.data[i_period] - PERIOD for _, t, m in state.snapshot()
+                if last_sample < t <= first_zero + 0.01 and m.data[i_period] > 2 * PERIOD)
+    assert first_zero - last_sample <= stale + slept + 2 * PERIOD + 0.02
+    assert all(v == 0.0 for t, v in volts if t >= first_zero)
+    assert _field(state, 'fault') == 1.0 and _field(state, 'enabled') == 0.0
+    return t_stop, status, before
+
+
+def test_a_stale_stream_is_a_transient_fault_that_recovers_from_the_measured_motion(procs):
+    stale, recovery = 0.05, 0.1
+    with Probe('stale_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, stale, recovery_time=recovery)
+        t_stop, status, before = _stop_samples(probe, enc, diag, state, u, stale)
+        assert status.level == DiagnosticStatus.WARN and 'resuming' in status.message
+        # samples come back, the link moving at 0.8 rad/s (as a link swinging while the drive was off)
+        enc.velocity = 0.8
+        enc.running = True
+        t_back = time.monotonic()
+        assert probe.wait_for(lambda: _field(state, 'enabled') == 1.0, timeout=5), 'no automatic recovery'
+        t_up = time.monotonic()
+        # not before recovery_time of fresh samples (the probe's first sample came after t_back)
+        assert t_up - t_back >= recovery
+        # the estimator starts from the measured motion, not at rest
+        probe.wait_for(lambda: len(state.since(t_up)) > 4, timeout=2)
+        first = [m for _, t, m in state.since(t_up) if m.data[16] == 1.0][:5]
+        i_x2 = state.last().layout.dim[0].label.split(',').index('x2_hat')
+        assert first and all(abs(m.data[i_x2] - 0.8) < 0.2 for m in first), [m.data[i_x2] for m in first]
+        assert probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=2), 'no voltage after recovery'
+        assert probe.wait_for(lambda: any(s.level == DiagnosticStatus.OK and
+                                          int(_values(s)['recoveries']) == int(before['recoveries']) + 1
+                                          for s in _controller_status(diag, t_up)), timeout=3), \
+            'the recovery is not counted on /diagnostics'
+
+
+def test_with_fault_policy_latch_a_stale_stream_waits_for_enable(procs):
+    stale = 0.05
+    with Probe('latch_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, stale, fault_policy='latch')
+        t_stop, status, _ = _stop_samples(probe, enc, diag, state, u, stale)
+        assert status.level == DiagnosticStatus.ERROR and '~/enable' in status.message
         # samples come back: the fault is latched, the output stays at 0 V ...
         enc.running = True
         t_back = time.monotonic()
-        time.sleep(0.3)
+        probe.wait_for(lambda: len(enc.published) and enc.published[-1] > t_back + 0.4, timeout=5)
         assert all(m.data == 0.0 for _, t, m in u.snapshot() if t > t_back)
         # ... until ~/enable true
         res = probe.call(SetBool, '/synergetic/enable', SetBool.Request(data=True))
@@ -198,17 +255,61 @@ def test_controller_outputs_zero_and_reports_error_when_joint_states_stop(procs)
         assert any(abs(m.data) > 1.0 for _, t, m in u.snapshot() if t > t_en)
 
 
+def test_transients_faster_than_allowed_latch(procs):
+    with Probe('repeat_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, 0.05, max_transients=2, transient_window=60.0)
+        codes = []
+        for _ in range(3):
+            enc.running = False
+            assert probe.wait_for(lambda: _field(state, 'fault') != 0.0, timeout=3)
+            codes.append(_field(state, 'fault'))
+            enc.running = True
+            if len(codes) < 3:
+                assert probe.wait_for(lambda: _field(state, 'enabled') == 1.0, timeout=5), 'no recovery'
+        assert codes[:2] == [1.0, 1.0]
+        t3 = time.monotonic()
+        assert probe.wait_for(lambda: _field(state, 'fault') == 8.0, timeout=3)
+        probe.wait_for(lambda: enc.published[-1] > t3 + 0.5, timeout=5)
+        assert _field(state, 'enabled') == 0.0 and u.last().data == 0.0
+        assert probe.wait_for(lambda: any(s.level == DiagnosticStatus.ERROR and 'repeated_transients' in s.message
+                                          for s in _controller_status(diag, t3)), timeout=3)
+
+
+def _latches(probe, state, diag, u, since, code, word):
+    assert probe.wait_for(lambda: _field(state, 'fault') == code, timeout=3), _field(state, 'fault')
+    t_f = time.monotonic()
+    probe.wait_for(lambda: len(u.since(t_f)) > 100, timeout=5)
+    assert all(m.data == 0.0 for _, t, m in u.snapshot() if t > t_f + 0.01)
+    assert _field(state, 'fault') == code and _field(state, 'enabled') == 0.0
+    assert probe.wait_for(lambda: any(word in s.message and s.level == DiagnosticStatus.ERROR
+                                      for s in _controller_status(diag, since)), timeout=3)
+
+
 def test_nan_measurement_gives_zero_volts(procs):
     with Probe('nan_probe') as probe:
         enc, u, state, diag = _start_controller(procs, probe, 0.25)
         enc.link = math.nan
         t_nan = time.monotonic()
-        time.sleep(0.2)
+        probe.wait_for(lambda: _field(state, 'fault') != 0.0, timeout=3)
         enc.link = 0.0            # valid again: the fault stays latched
-        time.sleep(0.3)
-        volts = [m.data for _, t, m in u.snapshot() if t > t_nan + 0.05]
-        assert volts and all(v == 0.0 for v in volts)
-        f = state.last().layout.dim[0].label.split(',')
-        assert state.last().data[f.index('fault')] == 2.0
-        assert probe.wait_for(lambda: any('nan_measurement' in s.message and s.level == DiagnosticStatus.ERROR
-                                          for s in _controller_status(diag, t_nan)), timeout=3)
+        _latches(probe, state, diag, u, t_nan, 2.0, 'nan_measurement')
+
+
+def test_a_jump_no_joint_can_make_latches(procs):
+    with Probe('jump_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, 0.25)
+        t_j = time.monotonic()
+        enc.link += 1.0           # 1 rad in one sample: 400 rad/s
+        _latches(probe, state, diag, u, t_j, 9.0, 'implausible_measurement')
+
+
+def test_an_angle_beyond_the_urdf_limits_latches_a_limit_fault(procs):
+    with Probe('limit_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, 0.25)
+        t_l = time.monotonic()
+        enc.velocity = 10.0       # the link runs away at 10 rad/s (the fake encoders ignore the volts)
+        _latches(probe, state, diag, u, t_l, 7.0, 'limit')
+        # tripped past the soft limit (5.9 rad) plus the margin (0.2 rad), well short of the stops
+        i_x1 = state.last().layout.dim[0].label.split(',').index('x1_hat')
+        driving = [m.data[i_x1] for _, t, m in state.since(t_l) if m.data[16] == 1.0]
+        assert driving and 5.9 < max(driving) <= 6.1 + 10.0 * 0.01

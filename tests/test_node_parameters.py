@@ -15,20 +15,29 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 
 from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 FILES = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
 
 
 @pytest.fixture
 def stack(procs):
-    """sim (d = 50 N*m, so holding the link needs about -1.7 V) + controller, and a probe."""
+    """sim (d = 50 N*m, so holding the link at 0.3 rad needs about -1.7 V) + controller, and a probe.
+
+    The disturbance acts while the drive outputs a voltage (fjm_sim.plant.Plant): a reference
+    away from the resting link makes the controller drive.
+    """
     procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
     ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
     with Probe('param_probe') as probe:
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        procs.wait_for(lambda: len(u) > 400 and probe.count_subscribers('/fjm/reference') > 0, 30,
+                       'the controller to run')
         wait_until_driving(probe, state)
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
+                                                        points=[JointTrajectoryPoint(positions=[0.3])]))
+        assert probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=5), 'the controller does not drive'
         yield probe, u, state, ctl
 
 

@@ -31,7 +31,7 @@ def shaped(raw, t_end, cfg=ShaperConfig(), start=0.0):
 
 # --- shaper ----------------------------------------------------------------------------------
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(goal=st.floats(-6.0, 6.0), start=st.floats(-1.0, 1.0))
 def test_a_raw_step_becomes_a_smooth_move_within_the_limits(goal, start):
     assume(abs(goal - start) > 1e-3)
@@ -141,7 +141,7 @@ def test_kalman_beats_differencing_on_velocity_noise():
 nonfinite = st.sampled_from([float('nan'), float('inf'), -float('inf')])
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(bad_field=st.integers(0, 3), value=nonfinite, controller=st.sampled_from(['synergetic', 'pid']))
 def test_loop_gives_zero_volts_on_nonfinite_input_and_recovers(bad_field, value, controller):
     loop = ControlLoop(PlantConfig(), SynergeticConfig(), controller=controller)
@@ -254,8 +254,9 @@ def test_loop_rides_through_a_stall_of_the_machine_at_rest(stall):
     """Holding pi/2 against d = 50 N*m, the loop misses its ticks for `stall` s, resumes without a
     fault, and the link returns to the setpoint. Its excursion from the run without the stall
     is bounded by the physics: for the first 50 ms the sim applies the last command; after that
-    the unpowered motor swings by (d/J)(s - 0.05)^2 / 2 and needs v^2 / (2 (N u_max - d)/J) more
-    to stop at 12 V (v = (d/J)(s - 0.05)). Measured: 0.6 mrad, 19 mrad and 0.80 rad."""
+    the drive is off (neither N u nor d acts: fjm_sim.plant.Plant), so the link sags under gravity
+    alone, by less than the swing d would give, (d/J)(s - 0.05)^2 / 2 plus v^2 / (2 (N u_max - d)/J)
+    to stop at 12 V (v = (d/J)(s - 0.05)), the bound checked here."""
     p, d, t_stall = PlantConfig(), 50.0, 2.0
     ts, x1, faults = _stall_run(stall, t_stall)
     base_ts, base_x1, _ = _stall_run(0.0, t_stall)

@@ -47,27 +47,42 @@ publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick (
     d_hat           N*m         disturbance estimate
     enabled         0/1         1 when the law drives the motor
     fault           code        0 none, 1 stale /joint_states, 2 NaN measurement,
-                                3 NaN reference, 4 NaN output, 5 bad period, 6 other
+                                3 NaN reference, 4 NaN output, 5 bad period, 6 other,
+                                7 limit, 8 repeated transients, 9 implausible measurement
+                                (1 and 5 are transient: they clear by themselves)
     sample_stamp    s           header stamp of the /joint_states sample used (ROS time)
     sample_age      s           time from that sample's receipt to this tick
     ==============  ==========  ====================================================
 
-publishes ``/diagnostics`` at 1 Hz: OK running, WARN waiting / disabled, ERROR after a fault,
-    with counters (samples, NaN samples, stale events, late ticks, references, ...).
+publishes ``/diagnostics`` at 1 Hz: OK running, WARN waiting / disabled / recovering from a transient
+    fault / reference clamped to the soft limits, ERROR after a latched fault, with counters (samples,
+    NaN and implausible samples, stale events, transients, recoveries, late, held and predicted
+    ticks, references, reference clamps, ...) and ``state`` (waiting | running | recovering | fault |
+    disabled).
 
 Services
 --------
-``~/enable`` (std_srvs/SetBool): true clears a fault and restarts the loop at the measured
-    angles (refused without a fresh sample); false outputs 0 V.
+``~/enable`` (std_srvs/SetBool): true clears any fault and restarts the loop at the measured
+    angles (refused without a fresh sample); false outputs 0 V and stops automatic start and
+    recovery until true.
 ``~/reset`` (std_srvs/Trigger): d_hat = 0 and the estimator restarts at the measured angles.
 
 Faults
 ------
-No fresh ``/joint_states`` for ``stale_timeout`` s (default 50 ms, the command timeout of the
-sim and the MCU: a shared VM stalls processes for tens of ms), a NaN sample, or a
-fault reported by the loop (e.g. ``bad_dt``: a period longer than 0.25 s, the
-controller itself stalled): 0 V from that tick on, latched until ``~/enable`` true, ERROR on
-``/diagnostics`` and one error log line. Before the first sample: 0 V and WARN "waiting".
+The policy is :mod:`fjm_controller.supervisor`'s. *Transient*: no fresh ``/joint_states`` for
+``stale_timeout`` s (default 50 ms, the command timeout of the sim and the MCU), or a period
+longer than 0.25 s (``bad_dt``: the controller itself stalled). 0 V from that tick on, WARN; once
+fresh samples have flowed, unbroken, for ``recovery_time`` s the loop resumes by itself: the
+estimator restarts from the measured angles and their motion (a fit over those samples), the
+shaper merges from the link's state back onto the reference within its limits, d_hat is kept
+(``recoveries`` on /diagnostics).
+*Latched* until ``~/enable`` true (ERROR, one error log line): a NaN sample, a jump between two
+samples that no joint can make at the URDF's velocity limit (``implausible_measurement``), a
+measured angle beyond the URDF soft limits by more than ``limits.position_margin`` or an estimated
+speed over the URDF velocity limit (``limit``), any other fault of the loop, and more than
+``max_transients`` transients within ``transient_window`` s (``repeated_transients``). With
+``fault_policy`` latch every fault latches. References are clamped to the soft limits.
+Before the first sample: 0 V and WARN "waiting".
 Time during which this node itself did not run (a tick later than two periods) does not
 count against the publisher's freshness: after a stall of the whole machine the queued
 samples arrive right after the tick. When a tick finds that it stalled since the newest
@@ -82,7 +97,10 @@ Parameters
 ----------
 Everything of ``fjm_description/config/{plant,synergetic,pid}.yaml`` (same names), plus
 ``controller`` (synergetic | synergetic-nonadaptive | pid), ``stale_timeout`` (s),
-``autostart`` (enable at the first valid sample), ``phase_lock`` / ``phase_offset`` (s; see
+``fault_policy`` (recover | latch), ``recovery_time`` (s), ``max_transients``,
+``transient_window`` (s), ``limits.enabled``, ``limits.position_margin`` (rad; the limits
+themselves are the URDF's, :mod:`fjm_description.limits`), ``autostart`` (enable at the first
+valid sample), ``phase_lock`` / ``phase_offset`` (s; see
 below), ``realtime_priority`` (SCHED_FIFO priority, 0 = normal scheduling) and ``executor``
 (events | single), the last two read-only. A change at runtime is validated in the
 parameter callback (a bad value is refused with a reason naming the parameter, the value
@@ -106,10 +124,12 @@ import time
 
 from fjm_description.config import (ConfigError, Range, default_parameters, pid_from_parameters,
                                     plant_from_parameters, synergetic_from_parameters)
+from fjm_description.limits import load_limits
 from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS, RELIABLE_INPUT_QOS,
                                         Diagnostics, ParamSpec, attach_parameter_validation, declare_parameters,
                                         labelled_array, run_node, unknown_overrides)
 from fjm_controller.loop import CONTROLLERS, ControlLoop
+from fjm_controller.supervisor import POLICIES, FaultPolicy, MotionFit, implausible_jump
 from fjm_controller.trajectories import PointTrajectory, ReferenceSample
 
 from rclpy.clock import Clock, ClockType
@@ -124,16 +144,23 @@ STATE_FIELDS = ('psi1', 'psi2', 'psi3', 'error', 'x1_hat', 'x2_hat', 'x3_hat', '
                 'saturated', 'period', 'x_ref', 'x_ref_dot', 'phi1', 'phi2', 'd_hat', 'enabled', 'fault',
                 'sample_stamp', 'sample_age')
 
-#: Fault reasons and their code in the ``fault`` field.
-FAULT_CODES = {'': 0, 'stale_joint_states': 1, 'nan_measurement': 2, 'nan_reference': 3,
-               'nan_output': 4, 'bad_dt': 5}
-OTHER_FAULT = 6
-
 CONTROLLER_PARAMETERS = {
     'controller': ParamSpec('synergetic', Range(choices=CONTROLLERS),
                             'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12) or pid'),
     'stale_timeout': ParamSpec(0.05, Range(0.0, 10.0, low_open=True),
                                'fault when no /joint_states sample came for this long, s'),
+    'fault_policy': ParamSpec('recover', Range(choices=POLICIES),
+                              'recover: transient faults (stale samples, a stalled tick) clear by themselves; '
+                              'latch: every fault waits for ~/enable true'),
+    'recovery_time': ParamSpec(0.1, Range(0.0, 10.0),
+                               'resume after a transient fault once fresh samples flowed for this long, s'),
+    'max_transients': ParamSpec(5, Range(0, 1000),
+                                'transient faults allowed within transient_window; one more latches'),
+    'transient_window': ParamSpec(10.0, Range(0.1, 3600.0), 'window of max_transients, s'),
+    'limits.enabled': ParamSpec(True, None, 'clamp references to the URDF soft limits and latch a limit fault '
+                                'beyond them plus limits.position_margin or over the URDF velocity'),
+    'limits.position_margin': ParamSpec(0.2, Range(0.0, 1.0),
+                                        'measured angle beyond the soft limits by more than this is a fault, rad'),
     'autostart': ParamSpec(True, None, 'enable at the first valid /joint_states sample'),
     'phase_lock': ParamSpec(True, None, 'start the timer phase_offset after a sample arrives'),
     'phase_offset': ParamSpec(0.00025, Range(0.0, 0.1), 'tick this long after a sample arrives, s'),
@@ -169,8 +196,12 @@ class SynergeticNode(Node):
         for name in unknown_overrides(self):
             self.get_logger().warn(f'ignoring parameter {name!r}: the controller has no such parameter')
         p = self.params
+        self.joint_limits = load_limits()
         self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
                                 controller=p['controller'], pid=pid_from_parameters(p))
+        self.policy = FaultPolicy(p['fault_policy'], p['max_transients'], p['transient_window'])
+        self.motion = MotionFit(max(p['recovery_time'], 0.02))
+        self._apply_limits()
         self._changed = False
         attach_parameter_validation(self, CONTROLLER_PARAMETERS, on_change=self._on_change,
                                     extra_check=_extra_check)
@@ -190,13 +221,18 @@ class SynergeticNode(Node):
         self._traj_t0 = 0
         # state
         self.enabled = False
-        self.fault = ''
         self._autostarted = False
+        self._user_disabled = False     # ~/enable false: no automatic start or recovery
+        self._stream_since = None       # receipt of the first sample of the current unbroken stream, ns
+        self._implausible = ''          # why the newest sample cannot be a real motion
+        self._prev_sample = None        # (receipt ns, stamp s, y1, y3) of the previous sample
         # counters for /diagnostics
         self.samples = self.nan_samples = self.bad_samples = 0
         self.stale_events = self.faults = self.ticks = self.late_ticks = 0
         self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
         self.held_ticks = self.predicted_ticks = 0
+        self.implausible_samples = 0
+        self._clamps_reported = 0
         self._rx_stepped = None     # receipt time of the sample the last step used
         self._holding = False
         self._held_since = None     # first tick held for the newest sample (monotonic ns)
@@ -265,6 +301,16 @@ class SynergeticNode(Node):
         if (med > off + 0.00035 or med < 0.5 * off) and now - self._last_rephase > 1_000_000_000:
             self._rephase_wanted = True
 
+    @property
+    def fault(self) -> str:
+        """The fault in force ('' none), transient or latched."""
+        return self.policy.fault
+
+    def _apply_limits(self) -> None:
+        p = self.params
+        self.loop.limits = self.joint_limits if p['limits.enabled'] else None
+        self.loop.limit_margin = p['limits.position_margin']
+
     # -- parameters -------------------------------------------------------------------------
     def _on_change(self, params) -> None:
         for prm in params:
@@ -283,6 +329,9 @@ class SynergeticNode(Node):
                 loop.set_controller(p['controller'])
             loop.set_gains(gains, plant if plant != loop.plant else None)
             loop.set_pid(pid)
+            self.policy.configure(p['fault_policy'], p['max_transients'], p['transient_window'])
+            self.motion.window = max(p['recovery_time'], 0.02)
+            self._apply_limits()
         except (ConfigError, ValueError) as exc:   # validated already; keep the old law
             self.get_logger().error(f'parameter change not applied: {exc}')
         if p['control_period'] != self.period or \
@@ -307,20 +356,48 @@ class SynergeticNode(Node):
         if len(pos) <= max(idx[1], idx[2]):
             self.bad_samples += 1
             return
-        self._y1 = pos[idx[1]]
-        self._y3 = pos[idx[2]]
-        self._stamp = _time_s(msg.header.stamp)
+        y1, y3 = pos[idx[1]], pos[idx[2]]
+        stamp = _time_s(msg.header.stamp)
+        self._check_sample(now, stamp, y1, y3)
+        self._y1, self._y3 = y1, y3
+        self._stamp = stamp
         self._rx_ns = now
         self._slept_ns = 0
         self._held_since = None
         self.samples += 1
-        if not (math.isfinite(self._y1) and math.isfinite(self._y3)):
-            self.nan_samples += 1
         if self._rephase_wanted and self.params['phase_lock']:
             self._rephase()
         if self._holding:
             self._holding = False
             self._tick(triggered=True)
+
+    def _check_sample(self, now: int, stamp: float, y1: float, y3: float) -> None:
+        """Follow the stream's continuity and motion; flag a sample no joint could have produced."""
+        prev = self._prev_sample
+        self._prev_sample = (now, stamp, y1, y3)
+        if not (math.isfinite(y1) and math.isfinite(y3)):
+            self.nan_samples += 1
+            self.motion.clear()
+            self._stream_since = None
+            return
+        if prev is None or self._stream_since is None or (now - prev[0]) * _NS > self.params['stale_timeout']:
+            # a new stream (the first sample, or after an outage): no motion carries over it, and
+            # a restarted publisher may start anywhere (a sim starts at its initial state)
+            self.motion.clear()
+            self._stream_since = now
+        else:
+            # the time the joints had to move: the stamps' (a burst read at once has close stamps)
+            dt = max(stamp - prev[1] if stamp and prev[1] else (now - prev[0]) * _NS, self.period)
+            lim, plant = self.joint_limits, self.loop.plant
+            why = ''
+            if implausible_jump(y1 - prev[2], dt, lim.link.velocity, plant.link_encoder.resolution):
+                why = f'link angle jumped {y1 - prev[2]:+.4g} rad in {dt * 1e3:.1f} ms'
+            elif implausible_jump(y3 - prev[3], dt, lim.motor.velocity, plant.motor_encoder.resolution):
+                why = f'motor angle jumped {y3 - prev[3]:+.4g} rad in {dt * 1e3:.1f} ms'
+            if why:
+                self.implausible_samples += 1
+                self._implausible = why
+        self.motion.add(stamp if stamp else now * _NS, y1, y3)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -384,15 +461,40 @@ class SynergeticNode(Node):
         self.loop.reset(self._y1, self._y3)
         self._rx_stepped = self._rx_ns              # the reset used this sample
         self._hold = ReferenceSample(self._y1)
+        self._implausible = ''
+        self.policy.clear()
         self.enabled = True
-        self.fault = ''
+
+    def _ready_to_recover(self, now: int) -> bool:
+        """Fresh samples have flowed, unbroken, for ``recovery_time`` (and still do)."""
+        return (self._fresh(now) and self._stream_since is not None and len(self.motion) > 0
+                and (now - self._stream_since) * _NS >= self.params['recovery_time'])
+
+    def _recover(self, now: int) -> None:
+        """Back to driving after a transient fault, from the measured motion; d_hat kept."""
+        y1, v1, y3, v3 = self.motion.estimate()
+        was = self.policy.fault
+        self.loop.recover(y1, y3, v1, v3)
+        self.policy.recovered()
+        self._rx_stepped = self._rx_ns              # the restart used this sample
+        self._stepped = False
+        self._last_step_ns = self._prev_tick_ns      # the first step's dt: one period
+        if self._ref_mode is None:
+            self._hold = ReferenceSample(y1)         # nothing to follow yet: hold where the link is
+        self._implausible = ''
+        self.enabled = True
+        self.get_logger().info(f'recovered from {was}: driving again from {y1:.4g} rad, {v1:.3g} rad/s '
+                               f'(recovery {self.policy.recoveries})')
 
     def _on_enable(self, request, response):
         if not request.data:
             self.enabled = False
-            self._autostarted = True    # the user's choice wins over autostart
+            self._holding = False
+            self._autostarted = True    # the user's choice wins over autostart ...
+            self._user_disabled = True  # ... and over automatic recovery
             response.success, response.message = True, 'disabled: output 0 V'
             return response
+        self._user_disabled = False
         if self.enabled:
             response.success, response.message = True, 'already enabled'
             return response
@@ -418,17 +520,31 @@ class SynergeticNode(Node):
         return response
 
     # -- the tick ---------------------------------------------------------------------------
-    def _latch(self, reason: str, now: int, dt: float) -> None:
-        if not self.fault:
+    def _on_fault(self, reason: str, now: int, dt: float) -> None:
+        """0 V from this tick on; the policy decides whether it recovers by itself or latches."""
+        was, was_latched = self.policy.fault, self.policy.latched
+        latched = self.policy.report(reason, now * _NS)
+        jump, self._implausible = self._implausible, ''
+        self.enabled = False
+        self._holding = False
+        if not was:
             self.faults += 1
             if reason == 'stale_joint_states':
                 self.stale_events += 1
-            # once per fault, not per tick: the log says what the counters cannot
-            age = (now - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
-            self.get_logger().error(f'fault {reason}: output 0 V until ~/enable true (last sample '
-                                    f'{age * 1e3:.1f} ms ago, dt {dt * 1e3:.3f} ms)')
-        self.fault = reason
-        self.enabled = False
+        if was and latched == was_latched:
+            return
+        # once per fault, not per tick: the log says what the counters cannot
+        age = (now - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
+        where = f'last sample {age * 1e3:.1f} ms ago, dt {dt * 1e3:.3f} ms'
+        if self.policy.fault == 'limit':
+            where = self.loop.limit_violation
+        elif self.policy.fault == 'implausible_measurement':
+            where = jump
+        if latched:
+            self.get_logger().error(f'fault {self.policy.fault}: output 0 V until ~/enable true ({where})')
+        else:
+            self.get_logger().warn(f'transient fault {reason}: output 0 V; resuming once samples have flowed '
+                                   f'for {self.params["recovery_time"]:g} s ({where})')
 
     def _tick(self, triggered: bool = False) -> None:
         """One control period; ``triggered``: run by the arrival of the sample a held tick waited for."""
@@ -461,14 +577,20 @@ class SynergeticNode(Node):
             self._slept_ns += now - self._prev_tick_ns - self._period_ns
         if self.enabled:
             if (now - rx - self._slept_ns) * _NS > stale_timeout:
-                self._latch('stale_joint_states', now, dt)
+                self._on_fault('stale_joint_states', now, dt)
             elif not (math.isfinite(self._y1) and math.isfinite(self._y3)):
-                self._latch('nan_measurement', now, dt)
+                self._on_fault('nan_measurement', now, dt)
+            elif self._implausible:
+                self._on_fault('implausible_measurement', now, dt)
+        elif self.policy.recovering:
+            if not self._user_disabled and self._ready_to_recover(now):
+                self._recover(now)
         elif (self.params['autostart'] and not self._autostarted and not self.fault
               and self._fresh(now)):
             self._autostarted = True
             self._enable()
             self._last_step_ns = self._prev_tick_ns
+        self._implausible = ''     # only a jump while driving matters
 
         if not self.enabled:
             self._holding = False
@@ -509,7 +631,7 @@ class SynergeticNode(Node):
             self.predicted_ticks += 1
         out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step, fresh=fresh)
         if out.fault:
-            self._latch(out.fault, now, dt_step)
+            self._on_fault(out.fault, now, dt_step)
             self._publish_idle(dt, now)
             return
         self._last_u = out.u
@@ -553,7 +675,7 @@ class SynergeticNode(Node):
             d[i] = 0.0
         d[10] = dt
         d[15] = self.loop.d_hat
-        d[17] = float(FAULT_CODES.get(self.fault, OTHER_FAULT)) if self.fault else 0.0
+        d[17] = self.policy.code
         if self._rx_ns is not None:
             d[18] = self._stamp
             d[19] = (now - self._rx_ns) * _NS
@@ -564,27 +686,53 @@ class SynergeticNode(Node):
         self._u_msg.data = 0.0
         self._u_pub.publish(self._u_msg)
 
+    def state_name(self) -> str:
+        """State of the loop: waiting, running, recovering, fault or disabled."""
+        if self.enabled:
+            return 'running'
+        if self.policy.latched:
+            return 'fault'
+        if self._user_disabled:
+            return 'disabled'
+        if self.policy.recovering:
+            return 'recovering'
+        return 'waiting' if not self._autostarted and self.params['autostart'] else 'disabled'
+
     def _fill_diagnostics(self, diag: Diagnostics) -> None:
-        if self.fault:
+        state = self.state_name()
+        if state == 'fault':
             diag.level = diag.ERROR
-            diag.message = f'fault: {self.fault}; output 0 V until ~/enable true'
+            why = f' ({self.loop.limit_violation})' if self.fault == 'limit' else ''
+            diag.message = f'fault: {self.fault}{why}; output 0 V until ~/enable true'
+        elif state == 'recovering':
+            diag.level = diag.WARN
+            diag.message = (f'transient fault: {self.fault}; output 0 V, resuming once /joint_states has flowed '
+                            f'for {self.params["recovery_time"]:g} s')
         elif self._rx_ns is None:
             diag.level, diag.message = diag.WARN, 'waiting for /joint_states; output 0 V'
-        elif not self.enabled:
+        elif state == 'disabled':
+            diag.level, diag.message = diag.WARN, 'disabled; output 0 V (call ~/enable)'
+        elif state == 'waiting':
+            diag.level, diag.message = diag.WARN, 'waiting for a valid /joint_states sample; output 0 V'
+        elif self.loop.reference_clamps > self._clamps_reported:
+            lim = self.joint_limits.link
             diag.level = diag.WARN
-            diag.message = ('disabled; output 0 V (call ~/enable)' if self._autostarted or not self.params['autostart']
-                            else 'waiting for a valid /joint_states sample; output 0 V')
+            diag.message = f'running; reference clamped to the soft limits [{lim.soft_lower:g}, {lim.soft_upper:g}] rad'
         else:
             diag.level, diag.message = diag.OK, 'running'
+        self._clamps_reported = self.loop.reference_clamps
         age = (time.monotonic_ns() - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
+        pol = self.policy
         diag.values.update(
-            controller=self.loop.controller, enabled=self.enabled, fault=self.fault or 'none',
-            samples=self.samples, nan_samples=self.nan_samples, bad_samples=self.bad_samples,
-            sample_age=age, stale_events=self.stale_events, faults=self.faults, ticks=self.ticks,
+            controller=self.loop.controller, state=state, enabled=self.enabled, fault=self.fault or 'none',
+            fault_policy=pol.policy, samples=self.samples, nan_samples=self.nan_samples,
+            bad_samples=self.bad_samples, implausible_samples=self.implausible_samples,
+            sample_age=age, stale_events=self.stale_events, faults=self.faults, transients=pol.transients,
+            recoveries=pol.recoveries, latched_faults=pol.latches, ticks=self.ticks,
             late_ticks=self.late_ticks, held_ticks=self.held_ticks,
             predicted_ticks=self.predicted_ticks, max_period=self._period_max,
-            rephases=self.rephases,
-            references=self.references, references_rejected=self.references_rejected,
+            rephases=self.rephases, references=self.references,
+            references_rejected=self.references_rejected, reference_clamps=self.loop.reference_clamps,
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat)
         self._period_max = 0.0
 

@@ -36,11 +36,13 @@ class FiniteDifference:
     """Backward differences of the measured angles: ``x2 = (y1[n] - y1[n-1]) / dt``."""
 
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
+        self.period = period
         self.reset(0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad)."""
-        self._y1, self._y3 = y1, y3
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest)."""
+        # the previous sample that the first difference sees: where the motion was a period ago
+        self._y1, self._y3 = y1 - v1 * self.period, y3 - v3 * self.period
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Angles as measured, velocities by backward difference (rad, rad/s)."""
@@ -65,9 +67,9 @@ class LevantDifferentiator:
         self.lipschitz = lipschitz
         self.reset(0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad)."""
-        self._z = [[y1, 0.0, 0.0], [y3, 0.0, 0.0]]
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest)."""
+        self._z = [[y1, v1, 0.0], [y3, v3, 0.0]]
 
     @staticmethod
     def _step(z: list, y: float, L: float, dt: float) -> None:
@@ -170,9 +172,12 @@ class KalmanObserver:
         """The observer's own estimate of the input disturbance, N*m (not the law's d_hat)."""
         return self._z[4]
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad), zero disturbance."""
-        self._z = [y1, 0.0, y3, 0.0, 0.0]
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0, disturbance: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest).
+
+        ``disturbance``: the observer's initial estimate of d, N*m (0: none yet).
+        """
+        self._z = [y1, v1, y3, v3, disturbance]
 
     def predict(self, u: float, dt: float) -> tuple:
         """Propagate the estimate over ``dt`` s with ``u`` V applied, without a measurement.
@@ -207,8 +212,8 @@ class ExactState:
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
         self.state = (0.0, 0.0, 0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        self.state = (y1, 0.0, y3, 0.0)
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        self.state = (y1, v1, y3, v3)
 
     def update_exact(self, state: Sequence[float]) -> tuple:
         self.state = tuple(state)

@@ -49,9 +49,10 @@ import yaml
 
 from fjm_description.config import (ConfigError, config_path, default_parameters, pid_from_parameters,
                                     plant_from_parameters, read_parameters, synergetic_from_parameters)
+from fjm_description.limits import load_limits
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import Encoder
-from fjm_sim.plant import Friction, Plant
+from fjm_sim.plant import EndStops, Friction, Plant
 
 from . import metrics as _metrics
 from .trajectories import parse_number, segments_of, trajectory_from_spec
@@ -340,11 +341,12 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
 
     dt = gains.control_period
     n = int(round(run_duration / dt))
+    limits = load_limits()      # the URDF's: end stops of the plant, soft limits of the loop, as live
     plant = Plant(plant_cfg, sc.initial_state, disturbance=sc.disturbance, friction=sc.friction,
-                  substeps=SUBSTEPS)
+                  substeps=SUBSTEPS, end_stops=EndStops.from_limits(limits))
     link_enc = Encoder.from_config(plant_cfg.link_encoder)
     motor_enc = Encoder.from_config(plant_cfg.motor_encoder)
-    loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est)
+    loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est, limits=limits)
     x0 = plant.x
     if measurement == 'encoder':
         loop.reset(link_angle=link_enc.measure(x0[0]), motor_angle=motor_enc.measure(x0[2]))
@@ -380,7 +382,7 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
         xh = out.x_hat
         rows[k] = (t, ref.position, r[0], r[1], x[0], x[1], x[2], x[3], y1, y3,
                    xh[0], xh[1], xh[2], xh[3], out.u, out.u_unsat, float(out.saturated),
-                   plant.disturbance_at(t), out.d_hat, out.psi1, out.psi2, out.psi3)
+                   plant.disturbance_applied(t, out.u), out.d_hat, out.psi1, out.psi2, out.psi3)
         if k < n:
             plant.step(out.u, dt)
 

@@ -10,8 +10,9 @@ import math
 from typing import NamedTuple, Optional, Sequence
 
 from fjm_description.config import PidConfig, PlantConfig, SynergeticConfig
+from fjm_description.limits import JointLimits
 
-from .estimator import ExactState, make_estimator
+from .estimator import ExactState, KalmanObserver, make_estimator
 from .pid import PidController
 from .shaper import ReferenceShaper
 from .synergetic import SynergeticLaw
@@ -52,10 +53,20 @@ class ControlLoop:
         (eq. (12)) or 'pid' (baseline)
     pid : PID gains for ``controller='pid'``
     estimator : overrides ``gains.estimator`` ('kalman' | 'levant' | 'difference' | 'exact')
+    limits : joint limits (:func:`fjm_description.limits.load_limits`); None: none. References are
+        clamped to the soft range (:attr:`reference_clamps` counts the ticks); measured angles
+        beyond it by more than ``limit_margin`` (rad), or estimated speeds over the velocity
+        limit, are a ``limit`` fault
+    limit_margin : rad
     """
 
     def __init__(self, plant: PlantConfig, gains: SynergeticConfig, controller: str = 'synergetic',
-                 pid: Optional[PidConfig] = None, estimator: Optional[str] = None):
+                 pid: Optional[PidConfig] = None, estimator: Optional[str] = None,
+                 limits: Optional[JointLimits] = None, limit_margin: float = 0.2):
+        self.limits = limits
+        self.limit_margin = limit_margin
+        self.reference_clamps = 0
+        self.limit_violation = ''
         self.plant = plant
         self.gains = gains
         self.pid_config = pid or PidConfig(control_period=gains.control_period)
@@ -127,6 +138,27 @@ class ControlLoop:
         self._stalled = False
         self._x_hat = (link_angle, 0.0, motor_angle, 0.0)
 
+    def recover(self, link_angle: float, motor_angle: float, link_velocity: float,
+                motor_velocity: float) -> None:
+        """Restart after an outage at the measured angles (rad) and their measured motion (rad/s).
+
+        The estimator restarts from that state (the observer keeps its disturbance estimate), the
+        shaper merges back onto the reference from the link's state within its limits, and
+        d_hat and the PID integrator are kept: the disturbance did not change while the loop was
+        out. Compare :meth:`reset`, which starts at rest and forgets d_hat.
+        """
+        est = self.estimator
+        if isinstance(est, KalmanObserver):
+            est.reset(link_angle, motor_angle, link_velocity, motor_velocity, est.disturbance)
+        else:
+            est.reset(link_angle, motor_angle, link_velocity, motor_velocity)
+        p = self.plant
+        accel = (p.k * (motor_angle - link_angle) - p.mgl * math.sin(link_angle)) / p.I   # eq. (7), link line
+        self.shaper.restart(ReferenceSample(link_angle, link_velocity, accel))
+        self._u_prev = 0.0
+        self._stalled = False
+        self._x_hat = (link_angle, link_velocity, motor_angle, motor_velocity)
+
     def reset_adaptation(self) -> None:
         """Forget the disturbance estimate (d_hat = 0)."""
         self.law.reset()
@@ -170,6 +202,12 @@ class ControlLoop:
         ref = reference if isinstance(reference, ReferenceSample) else ReferenceSample(*reference)
         if not ref.is_finite():
             return self._fault('nan_reference')
+        lim = self.limits
+        if lim is not None:
+            held = lim.link.clamp(ref[0])
+            if held != ref[0]:             # a setpoint beyond the soft limits: hold at the limit
+                self.reference_clamps += 1
+                ref = ReferenceSample(held)
         if isinstance(self.estimator, ExactState) and exact_state is not None:
             if not all(math.isfinite(v) for v in exact_state):
                 return self._fault('nan_measurement')
@@ -178,13 +216,19 @@ class ControlLoop:
             # the loop stalled (a loaded machine): the actuator applied the last command until
             # its timeout, then 0 V; the estimate follows what the motor really got
             self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
-            x = self.estimator.update(y1, y3, 0.0, dt - self.ACTUATOR_TIMEOUT)
+            x = self.estimator.update(y1, y3, self._drive_off_input(), dt - self.ACTUATOR_TIMEOUT)
             self._stalled = True
         elif not fresh and hasattr(self.estimator, 'predict'):
             x = self.estimator.predict(self._u_prev, dt)
         else:
             x = self.estimator.update(y1, y3, self._u_prev, dt)
         self._x_hat = x
+        if lim is not None:
+            m = self.limit_margin
+            why = lim.link.violation(y1, x[1], m) or lim.motor.violation(y3, x[3], m)
+            if why:
+                self.limit_violation = why
+                return self._fault('limit', x)
         self._t += dt
         if self._stalled:
             self._stalled = False
@@ -202,6 +246,15 @@ class ControlLoop:
         self._u_prev = out.u
         return LoopOutput(out.u, out.u_unsat, out.saturated, out.psi1, out.psi2, out.psi3,
                           out.phi1, out.phi2, out.d_hat, x[0] - shaped[0], x, shaped, '')
+
+    def _drive_off_input(self) -> float:
+        """The voltage that tells the observer the drive is off, V.
+
+        An unpowered motor gives neither ``N u`` nor the input disturbance d
+        (:class:`fjm_sim.plant.Plant`); the observer's model (eq. (7), motor line with J) adds
+        its estimate of d to ``N u``, so ``u = -d_obs / N`` makes their sum zero.
+        """
+        return -getattr(self.estimator, 'disturbance', 0.0) / self.plant.N
 
     def _rejoin(self, x: tuple) -> None:
         """After a stall, merge back from the link's state if it drifted far off the reference.

@@ -9,8 +9,8 @@ What it does, in order:
    (``synergetic``), then the plant (``sim``, or ``serial_bridge`` with ``--hardware PORT``),
    each with the YAML configs of fjm_description (``--ros-args --params-file ...``).
 3. Waits until the loop is live and the bag will hold the whole run: the controller drives
-   the motor (``/fjm/controller_state``: enabled, no fault — a fault latched by a start-up
-   stall is cleared through ``~/enable`` while the plant still rests) and the recorder reports
+   the motor (``/fjm/controller_state``: enabled, no fault — a transient fault of a start-up
+   stall clears by itself while the plant still rests; a latched one ends the start) and the recorder reports
    (on ``/diagnostics``) that it receives ``/joint_states`` and ``/fjm/motor_voltage``. Only
    then it starts the setpoint node; t = 0 is its first ``/fjm/reference`` message.
 4. At t = 0 it switches the sim's disturbance on (the plant rests without it while the stack
@@ -471,9 +471,11 @@ def controller_status(msg) -> dict[str, float]:
     return dict(zip(multiarray_labels(msg), msg.data))
 
 
-#: Codes of the controller_state ``fault`` field (controller_node).
+#: Codes of the controller_state ``fault`` field (fjm_controller.supervisor.FAULT_CODES).
 FAULTS = {1: 'stale /joint_states', 2: 'NaN measurement', 3: 'NaN reference', 4: 'NaN output',
-          5: 'bad period', 6: 'other'}
+          5: 'bad period', 6: 'other', 7: 'joint limit', 8: 'repeated transients', 9: 'implausible measurement'}
+#: Codes of the faults the controller recovers from by itself (fault_policy recover).
+TRANSIENT_CODES = (1, 5)
 
 
 # -- the run ----------------------------------------------------------------------------------
@@ -489,6 +491,7 @@ class RunResult:
     markdown: str = ''
     crashed: list = field(default_factory=list)
     errors: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
     processes: dict = field(default_factory=dict)
     domain_id: str = ''
 
@@ -515,7 +518,6 @@ class Runner:
         self.interrupted: str | None = None
         self.recorded = parse_topics(args.topics)
         self.disturbance: dict[str, Any] = {}
-        self._reenabled = 0
 
     # building the command lines
     def _commands(self, files: dict[str, Path]) -> dict[str, list]:
@@ -541,8 +543,8 @@ class Runner:
         else:
             sim_params: dict[str, Any] = dict(s.parameters)  # plant.* overrides of the scenario
             # No disturbance until t = 0 of the run: the plant rests while the stack comes up (so a
-            # controller re-enabled after a start-up hiccup finds it where it started), and at t = 0
-            # d acts on a loop with d_hat = 0, as in the paper.
+            # controller that recovers from a start-up hiccup finds it where it started), and at
+            # t = 0 d acts on a loop with d_hat = 0, as in the paper.
             self.disturbance = sim_disturbance_parameters(
                 float(disturbance) if disturbance is not None else s.disturbance_spec)
             if self.disturbance:
@@ -648,7 +650,8 @@ class Runner:
         (self.out / 'run.json').write_text(json.dumps({
             'scenario': s.__dict__, 'bag': str(self.bag), 'report': str(self.report_dir),
             'ros_domain_id': result.domain_id, 'processes': result.processes,
-            'crashed': result.crashed, 'errors': result.errors}, indent=2, default=str) + '\n')
+            'crashed': result.crashed, 'errors': result.errors, 'warnings': result.warnings},
+            indent=2, default=str) + '\n')
         return result
 
     def _start_stack(self, cmds: dict, env: dict) -> None:
@@ -688,8 +691,8 @@ class Runner:
                    and bool(probe.recorder_counts), timeout)
         probe.watch('/fjm/reference', JointTrajectory)
         self._start('setpoint', cmds['setpoint'], env)
-        # the setpoint's start-up (imports) may starve the loop for a moment: re-enable the
-        # controller while the plant still rests, before the first message
+        # the setpoint's start-up (imports) may starve the loop for a moment: the controller
+        # recovers by itself while the plant still rests, before the first message
         self._wait('the first /fjm/reference message',
                    lambda: self._controller_enabled() and probe.count.get('/fjm/reference', 0) > 0, timeout)
         if self.disturbance:
@@ -697,20 +700,18 @@ class Runner:
         probe.unwatch('/fjm/controller_state')
         probe.unwatch('/fjm/sim/true_state')
         status = controller_status(probe.last['/fjm/controller_state'])
-        if int(status.get('fault', 0) or 0) or not status.get('enabled', 1):
-            raise RunError(f'the controller stopped driving the motor as the run began: '
-                           f'{FAULTS.get(int(status.get("fault", 0) or 0), "disabled")}; '
+        code = int(status.get('fault', 0) or 0)
+        if code and code not in TRANSIENT_CODES:
+            raise RunError(f'the controller latched a fault as the run began: {FAULTS.get(code, code)}; '
                            f'see {self.children["controller"].log_path}')
 
     def _controller_enabled(self) -> bool:
-        """True once the controller drives the motor, with the plant streaming steadily.
+        """True once the controller drives the motor.
 
-        A controller that latched a fault while the stack came up (a start-up stall of this
-        2-core machine can starve it of /joint_states for a few periods) is re-enabled through
-        its ``~/enable`` service: before t = 0 the plant rests without disturbance, so that is
-        safe. Gives up after a few attempts.
+        A transient fault while the stack comes up (a start-up stall of a loaded machine can
+        starve the controller of /joint_states for its stale timeout) clears by itself: the
+        controller recovers once samples flow again. A latched fault ends the start.
         """
-        from std_srvs.srv import SetBool
         msg = self.probe.last.get('/fjm/controller_state')
         if msg is None:
             return False
@@ -718,19 +719,10 @@ class Runner:
         fault = int(st.get('fault', 0) or 0)
         if not fault and st.get('enabled', 1):
             return True
-        if not fault:
-            return False  # not yet autostarted
-        if self._reenabled >= 5:
-            raise RunError(f'the controller keeps faulting before the run: {FAULTS.get(fault, fault)}; '
+        if fault and fault not in TRANSIENT_CODES:
+            raise RunError(f'the controller latched a fault before the run: {FAULTS.get(fault, fault)}; '
                            f'see {self.children["controller"].log_path}')
-        node = self.probe.publisher_node('/fjm/motor_voltage') or '/synergetic'
-        self.probe.spin_for(0.3)  # let the plant's stream settle first
-        res = self.probe.call(SetBool, f'{node}/enable', SetBool.Request(data=True))
-        self._reenabled += 1
-        self._say(f'controller fault before the run ({FAULTS.get(fault, fault)}); re-enabled: '
-                  f'{res.message if res is not None else "no answer"}')
-        self.probe.last.pop('/fjm/controller_state', None)
-        return False
+        return False  # not yet autostarted, or recovering
 
     def _apply_disturbance(self) -> None:
         """Switch the sim's disturbance on at t = 0 (time-dependent ones shifted to the run's clock)."""
@@ -782,8 +774,12 @@ class Runner:
         if rep.info.get('missed_start'):
             result.errors.append(rep.info['missed_start'])
         for t, code in rep.info.get('controller_faults', []):
-            result.errors.append(f'the controller latched a fault at t = {t:.3f} s of the run '
-                                 f'({FAULTS.get(code, code)}; 0 V from then on): the numbers are not the law\'s')
+            if code in TRANSIENT_CODES:
+                result.warnings.append(f'transient fault at t = {t:.3f} s of the run ({FAULTS.get(code, code)}): '
+                                       '0 V until the controller recovered by itself')
+            else:
+                result.errors.append(f'the controller latched a fault at t = {t:.3f} s of the run '
+                                     f'({FAULTS.get(code, code)}; 0 V from then on): the numbers are not the law\'s')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -851,6 +847,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'fjm-run: logs   {runner.logs}')
     if result.markdown:
         print(result.markdown.rstrip())
+    for warning in result.warnings:
+        print(f'fjm-run: warning: {warning}', file=sys.stderr)
     for err in result.errors:
         print(f'fjm-run: error: {err}', file=sys.stderr)
     if result.crashed:

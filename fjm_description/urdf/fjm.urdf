@@ -3,7 +3,12 @@
      JointState positions are the paper's absolute angles: motor_joint = q2 = x3 (gear output,
      motor side of the elastic joint), link_joint = q1 = x1 (link, measured from the downward
      vertical: gravity torque m g l sin(q1)). The elastic coupling k (q1 - q2) is not a URDF
-     element; it lives in config/plant.yaml. -->
+     element; it lives in config/plant.yaml.
+     Limits (the one source: fjm_description.limits reads them for the controller and the sim):
+     <limit> lower/upper are the mechanical end stops (the sim models them), velocity the
+     over-speed limit; <safety_controller> soft limits bound every reference the controller
+     follows. The controller latches a `limit` fault beyond the soft limits plus its
+     `limits.position_margin` (0.2 rad), still short of the stops, or over the velocity. -->
 <robot name="fjm">
   <link name="base_link"/>
 
@@ -38,6 +43,7 @@
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.2832" upper="6.2832" effort="360" velocity="30"/>
+    <safety_controller soft_lower_limit="-5.9" soft_upper_limit="5.9" k_position="0" k_velocity="0"/>
   </joint>
 
   <joint name="link_joint" type="revolute">
@@ -46,5 +52,6 @@
     <origin xyz="0 0 0.03" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.2832" upper="6.2832" effort="360" velocity="30"/>
+    <safety_controller soft_lower_limit="-5.9" soft_upper_limit="5.9" k_position="0" k_velocity="0"/>
   </joint>
 </robot>

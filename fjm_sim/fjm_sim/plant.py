@@ -90,8 +90,61 @@ class Friction:
         return self.coulomb * math.tanh(x4 / self.v_eps) + self.viscous * x4
 
 
+class EndStops:
+    """Mechanical end stops of both joints (not in the paper's model): inelastic impacts.
+
+    A joint that reaches ``lower``/``upper`` (rad) stays there and its velocity into the stop
+    becomes ``-restitution`` times itself, so an impact never adds energy (restitution in
+    [0, 1]; 0: the stop absorbs the impact). The elastic coupling still acts on both sides.
+
+    Parameters
+    ----------
+    link, motor : (lower, upper) of q1 = x1 and q2 = x3, rad
+    restitution : coefficient of restitution of an impact
+    """
+
+    def __init__(self, link: tuple, motor: tuple, restitution: float = 0.0):
+        if not (0.0 <= restitution <= 1.0) or link[0] >= link[1] or motor[0] >= motor[1]:
+            raise ValueError(f'end stops: link {link}, motor {motor}, restitution {restitution}')
+        self.link = (float(link[0]), float(link[1]))
+        self.motor = (float(motor[0]), float(motor[1]))
+        self.restitution = float(restitution)
+        self.impacts = 0
+
+    @classmethod
+    def from_limits(cls, limits, restitution: float = 0.0) -> 'EndStops':
+        """Stops at the URDF's ``lower``/``upper`` (:class:`fjm_description.limits.JointLimits`)."""
+        return cls((limits.link.lower, limits.link.upper), (limits.motor.lower, limits.motor.upper), restitution)
+
+    def _joint(self, q: float, v: float, stops: tuple) -> tuple:
+        lo, hi = stops
+        if q > hi:
+            if v > 0:
+                self.impacts += 1
+                v = -self.restitution * v
+            return hi, v
+        if q < lo:
+            if v < 0:
+                self.impacts += 1
+                v = -self.restitution * v
+            return lo, v
+        return q, v
+
+    def apply(self, x: Sequence[float]) -> State:
+        """The state with both joints held inside their stops."""
+        x1, x2 = self._joint(x[0], x[1], self.link)
+        x3, x4 = self._joint(x[2], x[3], self.motor)
+        return (x1, x2, x3, x4)
+
+
 class Plant:
     """The FJM integrated with fixed-step RK4, voltage held over each step.
+
+    The input disturbance ``d`` enters with the drive's torque (the paper's d stands for the
+    actuator's model errors, section 3.2): while the drive outputs 0 V (an idle or faulted
+    controller, a command timeout, a disabled H-bridge) neither ``N u`` nor ``d`` acts, as on
+    the rig, where an unpowered motor produces no torque. ``drive_gates_disturbance=False``
+    applies d at all times, as the paper's simulation does.
 
     Parameters
     ----------
@@ -100,17 +153,22 @@ class Plant:
     disturbance : callable ``d(t)`` in N*m (see :mod:`fjm_sim.disturbance`); None means 0
     friction : optional :class:`Friction` on the motor
     substeps : RK4 sub-steps per call of :meth:`step`
+    end_stops : optional :class:`EndStops`
+    drive_gates_disturbance : d acts only while the applied voltage is not 0 V
     """
 
     def __init__(self, p: PlantConfig, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
                  disturbance: Optional[Callable[[float], float]] = None,
-                 friction: Optional[Friction] = None, substeps: int = 10):
+                 friction: Optional[Friction] = None, substeps: int = 10,
+                 end_stops: Optional[EndStops] = None, drive_gates_disturbance: bool = True):
         if substeps < 1:
             raise ValueError(f'substeps = {substeps} must be >= 1')
         self.p = p
         self.disturbance = disturbance
         self.friction = friction
         self.substeps = substeps
+        self.end_stops = end_stops
+        self.drive_gates_disturbance = drive_gates_disturbance
         self.reset(x0)
 
     def reset(self, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), t: float = 0.0) -> None:
@@ -120,12 +178,26 @@ class Plant:
         self.applied_voltage = 0.0
 
     def disturbance_at(self, t: float) -> float:
-        """Input disturbance d(t), N*m."""
+        """Input disturbance d(t) of the model, N*m (whether the drive passes it on or not)."""
         return self.disturbance(t) if self.disturbance is not None else 0.0
+
+    @property
+    def drive_on(self) -> bool:
+        """True while the drive delivers torque (applied voltage not 0 V)."""
+        return self.applied_voltage != 0.0
+
+    def disturbance_applied(self, t: float, u: Optional[float] = None) -> float:
+        """The disturbance acting on the motor at ``t`` with ``u`` V applied, N*m.
+
+        ``u`` defaults to the applied voltage; the result is 0 while the drive outputs 0 V (if gated).
+        """
+        if self.drive_gates_disturbance and (self.applied_voltage if u is None else clamp(u, self.p.u_max)) == 0.0:
+            return 0.0
+        return self.disturbance_at(t)
 
     def _rhs(self, t: float, x: Sequence[float]) -> State:
         fr = self.friction.torque(x[3]) if self.friction is not None else 0.0
-        return dynamics(x, self._u, self.disturbance_at(t), self.p, fr)
+        return dynamics(x, self._u, self.disturbance_applied(t), self.p, fr)
 
     def step(self, u: float, dt: float) -> State:
         """Apply ``u`` (V, clamped to +-u_max, NaN -> 0) for ``dt`` seconds; return the new state.
@@ -136,8 +208,11 @@ class Plant:
         self._u = self.applied_voltage = clamp(float(u), self.p.u_max)
         h = dt / self.substeps
         x, t = self.x, self.t
+        stops = self.end_stops
         for _ in range(self.substeps):
             x = rk4_step(self._rhs, t, x, h)
+            if stops is not None:
+                x = stops.apply(x)
             t += h
         self.x, self.t = x, self.t + dt
         return x

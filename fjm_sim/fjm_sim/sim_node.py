@@ -13,6 +13,13 @@ wake-up (a loaded or stalled machine) delays samples but drops none (up to
 first ``/fjm/motor_voltage`` arrives, so a disturbance cannot push the link
 away before a controller runs.
 
+The drive, as on the rig: the input disturbance d (the paper's stand-in for the actuator's model
+errors) acts only while the drive outputs a voltage; at 0 V -- the controller idle or faulted, no
+command for ``command_timeout`` -- the unpowered motor gets neither ``N u`` nor d
+(``drive_gates_disturbance``, :class:`fjm_sim.plant.Plant`), so the link sways under gravity and
+the spring alone and cannot run away. Both joints have mechanical end stops at the URDF's
+``lower``/``upper`` limits (``end_stops``, inelastic by default: :class:`fjm_sim.plant.EndStops`).
+
 Topics
 ------
 subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 1, newest wins)
@@ -30,7 +37,7 @@ publishes ``/fjm/sim/true_state`` (std_msgs/Float64MultiArray), if ``publish_tru
     One per ``/joint_states`` sample. Fields (``layout.dim[0].label``, comma-separated):
     ``t`` (s of sim time since the first command), ``x1`` (rad), ``x2`` (rad/s),
     ``x3`` (rad), ``x4`` (rad/s), ``u_applied`` (V, the voltage on the motor at that
-    instant), ``d`` (N*m).
+    instant), ``d`` (N*m, the disturbance acting then: 0 while the drive is off).
 publishes ``/diagnostics`` at 1 Hz: commands received, NaN commands, command timeouts,
     applied voltage, samples, missed samples, worst wake-up delay.
 
@@ -43,7 +50,8 @@ step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
 ``.before``, ``.after`` (step: s of sim time, N*m), ``.amplitude``, ``.omega``,
 ``.phase``, ``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb``
 (N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
-x3, x4]; ``wait_for_command``; ``publish_true_state``; ``velocity_window``;
+x3, x4]; ``drive_gates_disturbance``; ``end_stops``, ``end_stops_restitution``;
+``wait_for_command``; ``publish_true_state``; ``velocity_window``;
 ``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
 validated (a bad value is refused with the allowed range) and take effect at the
 next tick; ``initial_state``, ``wait_for_command``, ``realtime_priority`` and
@@ -57,12 +65,13 @@ import sys
 import time
 
 from fjm_description.config import ConfigError, Range, plant_from_parameters
+from fjm_description.limits import load_limits
 from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
                                         labelled_array, run_node, unknown_overrides)
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
-from fjm_sim.plant import Friction, Plant, clamp
+from fjm_sim.plant import EndStops, Friction, Plant, clamp
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -104,6 +113,11 @@ SIM_PARAMETERS = {
     'disturbance.offset': ParamSpec(0.0, _ANY, 'sinusoid: offset, N*m'),
     'friction.coulomb': ParamSpec(0.0, _NONNEG, 'motor Coulomb friction, N*m'),
     'friction.viscous': ParamSpec(0.0, _NONNEG, 'motor viscous friction, N*m*s/rad'),
+    'drive_gates_disturbance': ParamSpec(True, None, 'the input disturbance d acts only while the drive outputs '
+                                         'a voltage (an unpowered motor gives no torque); false: always, as in the '
+                                         'paper'),
+    'end_stops': ParamSpec(True, None, 'mechanical end stops of both joints at the URDF limits (lower/upper)'),
+    'end_stops_restitution': ParamSpec(0.0, Range(0.0, 1.0), 'coefficient of restitution of an end-stop impact'),
     'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], None,
                                'initial [x1, x2, x3, x4], rad, rad/s, rad, rad/s', _state_check, read_only=True),
     'wait_for_command': ParamSpec(True, None, 'hold the initial state (sim time 0) until the first '
@@ -139,6 +153,7 @@ class SimNode(Node):
         self.params = declare_parameters(self, PLANT_NAMES + tuple(SIM_PARAMETERS), specs=SIM_PARAMETERS)
         for name in unknown_overrides(self):
             self.get_logger().warn(f'ignoring parameter {name!r}: the sim has no such parameter')
+        self._limits = load_limits()
         self._build()
         self.plant.reset(self.params['initial_state'])
         self._changed = False
@@ -177,10 +192,16 @@ class SimNode(Node):
         dist = from_spec(disturbance_spec(p))
         fr = Friction(p['friction.coulomb'], p['friction.viscous']) \
             if p['friction.coulomb'] > 0 or p['friction.viscous'] > 0 else None
+        stops = EndStops.from_limits(self._limits, p['end_stops_restitution']) if p['end_stops'] else None
         if getattr(self, 'plant', None) is None:
-            self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'])
+            self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'], end_stops=stops,
+                               drive_gates_disturbance=p['drive_gates_disturbance'])
         else:  # keep the state: a new model from the next tick on
             self.plant.p, self.plant.disturbance, self.plant.friction = cfg, dist, fr
+            if stops is not None and self.plant.end_stops is not None:
+                stops.impacts = self.plant.end_stops.impacts
+            self.plant.end_stops = stops
+            self.plant.drive_gates_disturbance = p['drive_gates_disturbance']
         self.link_enc = Encoder.from_config(cfg.link_encoder)
         self.motor_enc = Encoder.from_config(cfg.motor_encoder)
         if getattr(self, '_vel_window', None) != p['velocity_window']:
@@ -313,7 +334,7 @@ class SimNode(Node):
             d[0] = t
             d[1], d[2], d[3], d[4] = x
             d[5] = plant.applied_voltage
-            d[6] = plant.disturbance_at(t)
+            d[6] = plant.disturbance_applied(t)
             self._true_pub.publish(self._true)
 
     def _fill_diagnostics(self, diag: Diagnostics) -> None:
@@ -332,7 +353,8 @@ class SimNode(Node):
                            command_timeouts=self.timeouts, applied_voltage=self.plant.applied_voltage,
                            samples=self.ticks, missed_samples=self.missed, stalls=self.stalls, sim_time=self.plant.t,
                            max_wakeup_delay=self._max_late * 1e-9,
-                           link_angle=self.plant.x[0], disturbance=self.plant.disturbance_at(self.plant.t))
+                           link_angle=self.plant.x[0], disturbance=self.plant.disturbance_applied(self.plant.t),
+                           end_stop_impacts=self.plant.end_stops.impacts if self.plant.end_stops else 0)
         self._max_late = 0
 
 
