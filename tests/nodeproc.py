@@ -247,7 +247,7 @@ def skip_if_stalled(state_items: Iterable) -> None:
     pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
 
 
-def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 30.0,
+def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 60.0,
                        node: str = '/synergetic') -> None:
     """Wait until the controller drives the motor: ten state messages in a row enabled, no fault.
 

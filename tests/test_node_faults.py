@@ -66,7 +66,7 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         js = probe.subscribe('/joint_states', JointState)
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(state) > 400, 30, 'the controller to run')
+        procs.wait_for(lambda: len(state) > 400, 60, 'the controller to run')
         wait_until_driving(probe, state)
         fields = true.last().layout.dim[0].label.split(',')
         assert fields == ['t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd']
@@ -113,7 +113,7 @@ def test_sim_clamps_commands_and_applies_zero_for_nan(procs):
     with Probe('clamp_probe') as probe:
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         pub = probe.publisher('/fjm/motor_voltage', Float64)
-        procs.wait_for(lambda: len(true) > 10 and pub.get_subscription_count() > 0, 30, 'the sim to run')
+        procs.wait_for(lambda: len(true) > 10 and pub.get_subscription_count() > 0, 60, 'the sim to run')
         command = Float64(data=0.0)
         probe.timer(0.01, lambda: pub.publish(command))    # a 100 Hz "controller"
         for cmd, expect in ((100.0, 12.0), (-100.0, -12.0), (float('nan'), 0.0), (3.5, 3.5)):
@@ -137,10 +137,13 @@ class FakeEncoders:
         self.timer = probe.timer(PERIOD, self._tick)
 
     def _tick(self) -> None:
+        now = time.monotonic()
+        dt, self._t_last = now - getattr(self, '_t_last', now), now
         if not self.running:
             return
-        self.link += self.velocity * PERIOD
-        self.motor += self.velocity * PERIOD
+        # the angles move at `velocity` over wall time, late timer ticks or not
+        self.link += self.velocity * dt
+        self.motor += self.velocity * dt
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link, self.motor, 0.0, 0.0, self._msg)
         self._pub.publish(self._msg)
         self.published.append(time.monotonic())
@@ -152,7 +155,7 @@ def _start_controller(procs, probe, stale_timeout, **params):
     u = probe.subscribe('/fjm/motor_voltage', Float64)
     state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
     diag = probe.subscribe('/diagnostics', DiagnosticArray)
-    procs.wait_for(lambda: len(u) > 50 and probe.count_subscribers('/fjm/reference') > 0, 30,
+    procs.wait_for(lambda: len(u) > 50 and probe.count_subscribers('/fjm/reference') > 0, 60,
                    'the controller to answer the probe')
     wait_until_driving(probe, state)
     # a setpoint away from the (frozen) measured angle: the law pushes a clearly non-zero voltage

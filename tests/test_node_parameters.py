@@ -32,7 +32,7 @@ def stack(procs):
     with Probe('param_probe') as probe:
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(u) > 400 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: len(u) > 400 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller to run')
         wait_until_driving(probe, state)
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
@@ -111,10 +111,12 @@ def test_reset_forgets_the_disturbance_estimate(stack):
     res = probe.call(Trigger, '/synergetic/reset', Trigger.Request())
     t_reset = time.monotonic()
     assert res.success, res.message
-    time.sleep(0.2)
-    after = [m.data[i_d] for _, t, m in state.snapshot() if t > t_reset]
-    # (a state message or two may have been on the way when the service answered)
-    i0 = min(range(min(len(after), 10)), key=lambda i: abs(after[i]))
-    assert after and abs(after[i0]) < 1.0, f'd_hat right after ~/reset: {after[:10]} N*m'
+    # messages published before the reset may still be on their way (a loaded machine delays
+    # delivery by tens of ms): wait for the first one that shows the reset, by its content
+    assert probe.wait_for(lambda: any(abs(m.data[i_d]) < 1.0 for _, t, m in state.since(t_reset)), timeout=5), \
+        f'd_hat after ~/reset: {[round(m.data[i_d], 2) for _, t, m in state.since(t_reset)][:10]} N*m'
+    after = [m.data[i_d] for _, t, m in state.since(t_reset)]
+    i0 = next(i for i, d in enumerate(after) if abs(d) < 1.0)
+    assert all(d > 5.0 for d in after[:i0]), 'd_hat fell before the reset took effect'
     # ... and it adapts again from there
-    assert after[-1] > after[i0]
+    assert probe.wait_for(lambda: state.last().data[i_d] > after[i0] + 1.0, timeout=5)

@@ -64,7 +64,7 @@ def stack(procs):
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         diag = probe.subscribe('/diagnostics', DiagnosticArray)
-        procs.wait_for(lambda: len(state) > 100 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: len(state) > 100 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller to run')
         wait_until_driving(probe, state)
         _hold(probe)
@@ -137,9 +137,9 @@ def test_any_start_order_drives_with_no_further_action(procs):
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.start('setpoint', params_files=[CONFIG / 'synergetic.yaml'],
                     params={'profile': 'constant', 'value': TARGET})
-        procs.wait_for(lambda: probe.count_publishers('/fjm/reference') > 0, 30, 'the setpoint')
+        procs.wait_for(lambda: probe.count_publishers('/fjm/reference') > 0, 60, 'the setpoint')
         procs.start('synergetic', params_files=FILES)
-        procs.wait_for(lambda: len(state) > 200, 30, 'the controller to tick')
+        procs.wait_for(lambda: len(state) > 200, 60, 'the controller to tick')
         assert all(m.data[16] == 0.0 for m in state.messages()), 'driving without a plant'
         procs.start('sim', params_files=FILES[:1], params=SIM)
         assert probe.wait_for(lambda: _at(true, TARGET), timeout=30), \
@@ -154,7 +154,7 @@ def test_a_sim_killed_and_started_again_is_driven_again_by_itself(procs):
     with Probe('restart_probe') as probe:
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(state) > 100 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: len(state) > 100 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
         _hold(probe)

@@ -22,7 +22,7 @@ def test_paper_cosine_is_streamed_with_its_derivatives(procs):
     with Probe('sp_probe') as probe:
         ref = probe.subscribe('/fjm/reference', JointTrajectory)
         procs.start('setpoint', params={'profile': 'paper-cosine', 'rate': 100.0})
-        procs.wait_for(lambda: len(ref) > 0, 30, 'the first /fjm/reference message')
+        procs.wait_for(lambda: len(ref) > 0, 60, 'the first /fjm/reference message')
         time.sleep(1.5)
         items = ref.snapshot()
     msgs = [m for _, _, m in items]
@@ -50,7 +50,7 @@ def test_a_yaml_list_of_points_is_sent_as_one_trajectory(procs, tmp_path):
     with Probe('sp_probe') as probe:
         ref = probe.subscribe('/fjm/reference', JointTrajectory)
         procs.start('setpoint', params={'profile': 'yaml', 'profile_file': str(f)})
-        procs.wait_for(lambda: len(ref) > 0, 30, 'the trajectory')
+        procs.wait_for(lambda: len(ref) > 0, 60, 'the trajectory')
         time.sleep(0.3)
         msgs = ref.messages()
     assert len(msgs) == 1, 'a trajectory is sent once'

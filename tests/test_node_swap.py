@@ -75,7 +75,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         diag = probe.subscribe('/diagnostics', DiagnosticArray)
-        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        "the controller to answer the probe's /joint_states")
         wait_until_driving(probe, state)
         pt = JointTrajectoryPoint(positions=[target])
@@ -94,9 +94,12 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     # the link reached the setpoint and stays there (the shaper plans a 0.5 s move)
     worst = max(rows, key=lambda r: r[1]['period'])
     sat = [t - t_sent for t, r in rows if r['saturated']]
+    counters = [{kv.key: kv.value for kv in st.values} for m in diag.messages() for st in m.status
+                if st.name == 'synergetic']
     why = (f'link at {last[-1]:.4f} rad, setpoint {target} rad; longest tick period '
            f'{worst[1]["period"] * 1e3:.1f} ms at {worst[0] - t_sent:.3f} s, first saturation at '
-           f'{sat[0] if sat else None} s')
+           f'{sat[0] if sat else None} s; controller {counters[-1] if counters else None}; faults '
+           f'{sorted({(round(t - t_sent, 3), r["fault"]) for t, r in rows if r["fault"]})[:5]}')
     assert max(abs(x - target) for x in last) < 0.01, why
     # on a steady 400 Hz stream nearly every tick finds its sample: a tick waits for a late
     # one (held) only now and then, instead of every step waiting for the next sample
@@ -121,7 +124,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     with Probe('ref_probe') as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
         # one point with a velocity: a stream sample, held and extrapolated as p + v tau

@@ -33,7 +33,11 @@ def generate_launch_description():
         DeclareLaunchArgument('profile_file', default_value='',
                               description='YAML profile for profile:=yaml'),
         DeclareLaunchArgument('disturbance', default_value='50.0',
-                              description='constant disturbance torque of the sim from its start, N*m'),
+                              description='constant disturbance torque of the sim from its start, N*m (it acts '
+                                          'while the drive outputs a voltage)'),
+        DeclareLaunchArgument('fault_policy', default_value='recover',
+                              description='recover: transient faults clear by themselves | latch: every fault '
+                                          'waits for ~/enable true'),
         DeclareLaunchArgument('record', default_value='false',
                               description='also record every contract topic with fjm-record (MCAP)'),
         DeclareLaunchArgument('bag', default_value='fjm_bag',
@@ -47,7 +51,8 @@ def generate_launch_description():
                      'disturbance.value': ParameterValue(LaunchConfiguration('disturbance'), value_type=float)}])
     controller = Node(
         package='fjm_controller', executable='synergetic', output='screen',
-        parameters=[plant, synergetic, pid, {'controller': LaunchConfiguration('controller')}])
+        parameters=[plant, synergetic, pid, {'controller': LaunchConfiguration('controller'),
+                                             'fault_policy': LaunchConfiguration('fault_policy')}])
     setpoint = Node(
         package='fjm_controller', executable='setpoint', output='screen',
         parameters=[synergetic, {'profile': LaunchConfiguration('profile'),
