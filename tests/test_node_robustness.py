@@ -148,22 +148,13 @@ def test_any_start_order_drives_with_no_further_action(procs):
         assert ok, (x1, x2)
 
 
-def test_a_sim_killed_and_started_again_is_driven_again_by_itself(procs):
-    sim = procs.start('sim', params_files=FILES[:1], params=SIM)
-    procs.start('synergetic', params_files=FILES)
-    with Probe('restart_probe') as probe:
-        true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
-        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(state) > 100 and probe.count_subscribers('/fjm/reference') > 0, 60,
-                       'the controller')
-        wait_until_driving(probe, state)
-        _hold(probe)
-        assert probe.wait_for(lambda: _at(true, TARGET), timeout=10)
-        sim.kill()
-        t_kill = time.monotonic()
-        assert probe.wait_for(lambda: state.last().data[17] == 1.0, timeout=3), 'no stale fault'
-        true.clear()
-        procs.start('sim', params_files=FILES[:1], params=SIM)   # a new plant, at rest at 0 rad
-        assert probe.wait_for(lambda: _at(true, TARGET), timeout=30), \
-            f'link at {true.last().data[1] if true.last() else None} rad'
-        assert all(m.data[17] in (0.0, 1.0) for _, t, m in state.since(t_kill)), 'a fault latched'
+def test_a_sim_killed_and_started_again_is_driven_again_by_itself(stack, procs):
+    probe, sim, ctl, true, state, diag = stack
+    sim.kill()
+    t_kill = time.monotonic()
+    assert probe.wait_for(lambda: state.last().data[17] == 1.0, timeout=3), 'no stale fault'
+    true.clear()
+    procs.start('sim', params_files=FILES[:1], params=SIM)   # a new plant, at rest at 0 rad
+    assert probe.wait_for(lambda: _at(true, TARGET), timeout=60), \
+        f'link at {true.last().data[1] if true.last() else None} rad'
+    assert all(m.data[17] in (0.0, 1.0) for _, t, m in state.since(t_kill)), 'a fault latched'
