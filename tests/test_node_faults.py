@@ -129,6 +129,7 @@ class FakeEncoders:
         self.link = 0.0
         self.motor = 0.0
         self.velocity = 0.0         # rad/s of both angles while running
+        self.names = ('link_joint', 'motor_joint')
         self.running = True
         self.published: list[float] = []     # monotonic receipt-side times of the samples sent
         self._pub = probe.publisher('/joint_states', JointState)
@@ -145,6 +146,7 @@ class FakeEncoders:
         self.link += self.velocity * dt
         self.motor += self.velocity * dt
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link, self.motor, 0.0, 0.0, self._msg)
+        self._msg.name = list(self.names)
         self._pub.publish(self._msg)
         self.published.append(time.monotonic())
 
@@ -316,3 +318,20 @@ def test_an_angle_beyond_the_urdf_limits_latches_a_limit_fault(procs):
         i_x1 = state.last().layout.dim[0].label.split(',').index('x1_hat')
         driving = [m.data[i_x1] for _, t, m in state.since(t_l) if m.data[16] == 1.0]
         assert driving and 5.9 < max(driving) <= 6.1 + 10.0 * 0.01
+
+
+def test_wrong_joint_names_are_counted_and_the_loop_resumes_with_the_right_ones(procs):
+    with Probe('names_probe') as probe:
+        enc, u, state, diag = _start_controller(procs, probe, 0.05)
+        t_w = time.monotonic()
+        enc.names = ('shoulder', 'elbow')      # another robot's /joint_states on the same graph
+        assert probe.wait_for(lambda: _field(state, 'fault') == 1.0, timeout=3), 'no stale fault'
+        probe.wait_for(lambda: len(u.since(t_w)) > 100, timeout=5)
+        assert all(m.data == 0.0 for _, t, m in u.snapshot() if t > t_w + 0.1)
+        assert probe.wait_for(lambda: any(int(_values(s).get('bad_samples', 0)) > 0
+                                          for s in _controller_status(diag, t_w)), timeout=3)
+        enc.names = ('motor_joint', 'link_joint')  # the right joints, in another order
+        enc.link, enc.motor = 0.2, 0.21
+        assert probe.wait_for(lambda: _field(state, 'enabled') == 1.0, timeout=5), 'no recovery'
+        assert probe.wait_for(lambda: abs(_field(state, 'x1_hat') - 0.21) < 0.01, timeout=2), \
+            'the angles are not found by name'
