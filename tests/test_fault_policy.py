@@ -112,8 +112,10 @@ def test_the_fit_keeps_its_window_and_forgets_on_clear():
 def test_a_jump_no_joint_can_make_is_implausible():
     res = P.link_encoder.resolution
     assert not implausible_jump(30.0 * DT, DT, 30.0, res)          # at the speed limit
+    assert not implausible_jump(45.0 * DT, DT, 30.0, res)          # over it: the limit fault's job
     assert not implausible_jump(-0.004, DT, 30.0, res)
     assert implausible_jump(0.3, DT, 30.0, res)                   # 120 rad/s
+    assert not implausible_jump(0.3, 3 * DT, 60.0, res)           # two samples lost in between
     assert implausible_jump(math.nan, DT, 30.0, res)
 
 

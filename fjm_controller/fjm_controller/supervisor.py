@@ -175,11 +175,16 @@ class MotionFit:
         return (y1, v[0], y3, v[1])
 
 
-def implausible_jump(dy: float, dt: float, max_velocity: float, resolution: float) -> bool:
-    """True when an angle step ``dy`` (rad) in ``dt`` (s) is more than ``max_velocity`` allows.
+#: A step between two samples is implausible beyond this many times the velocity limit: a real
+#: over-speed is the ``limit`` fault's; this catches what no joint can do (a glitch, a wrong
+#: encoder, a restarted counter), with room for the jitter of the samples' stamps.
+JUMP_FACTOR = 2.0
 
-    The bound is ``max_velocity * dt`` plus four counts of ``resolution`` (rad) for the
-    quantisation, so only a jump no joint could make (a glitch, a wrong encoder, a restarted
-    counter) trips it.
+
+def implausible_jump(dy: float, dt: float, max_velocity: float, resolution: float) -> bool:
+    """True when an angle step ``dy`` (rad) in ``dt`` (s) is more than any joint motion allows.
+
+    The bound is :data:`JUMP_FACTOR` times ``max_velocity * dt`` (rad/s times s) plus four counts
+    of ``resolution`` (rad) for the quantisation.
     """
-    return not math.isfinite(dy) or abs(dy) > max_velocity * dt + 4.0 * resolution
+    return not math.isfinite(dy) or abs(dy) > JUMP_FACTOR * max_velocity * dt + 4.0 * resolution
