@@ -20,7 +20,7 @@ scenarios ``paper-step``, ``paper-cosine``, ... are those files)::
                                      # (fjm_sim.disturbance.from_spec)
     friction: {coulomb: 0.5, viscous: 0.1}   # N*m, N*m*s/rad on the motor (optional)
     initial_state: [0, 0, 0, 0]      # rad, rad/s, rad, rad/s
-    controller: synergetic           # synergetic | synergetic-nonadaptive | pid
+    controller: synergetic           # synergetic | synergetic-nonadaptive | pid | lqr
     measurement: encoder             # encoder | exact
     tracking: false                  # judge by tracking error (default: no steps in the trajectory)
     parameters:                      # dotted overrides of fjm_description/config/*.yaml
@@ -47,8 +47,9 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 import yaml
 
-from fjm_description.config import (ConfigError, config_path, default_parameters, pid_from_parameters,
-                                    plant_from_parameters, read_parameters, synergetic_from_parameters)
+from fjm_description.config import (ConfigError, config_path, default_parameters, lqr_from_parameters,
+                                    pid_from_parameters, plant_from_parameters, read_parameters,
+                                    synergetic_from_parameters)
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import Encoder
 from fjm_sim.plant import Friction, Plant
@@ -57,10 +58,11 @@ from . import metrics as _metrics
 from .trajectories import parse_number, segments_of, trajectory_from_spec
 
 PACKAGE = 'fjm_controller'
-CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid')
+CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid', 'lqr')
 MEASUREMENTS = ('encoder', 'exact')
 ESTIMATORS = ('kalman', 'levant', 'difference')
 MANIFOLDS = ('printed', 'tracking')
+SHAPER_MODES = ('fixed', 'min-time')
 SUBSTEPS = 10   # RK4 sub-steps per control period (docs/architecture.md)
 
 SCENARIO_KEYS = ('name', 'description', 'duration', 'trajectory', 'disturbance', 'friction',
@@ -272,12 +274,12 @@ class RunResult:
 
 def _configs(params: Mapping[str, Any], source: str):
     merged: dict = {}
-    for name in ('plant.yaml', 'synergetic.yaml', 'pid.yaml'):
+    for name in ('plant.yaml', 'synergetic.yaml', 'pid.yaml', 'lqr.yaml'):
         merged.update(read_parameters(config_path(name)))
     merged.update(params)
     try:
         return (plant_from_parameters(merged, source), synergetic_from_parameters(merged, source),
-                pid_from_parameters(merged, source))
+                pid_from_parameters(merged, source), lqr_from_parameters(merged, source))
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
 
@@ -285,7 +287,7 @@ def _configs(params: Mapping[str, Any], source: str):
 def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str | None = None,
                    measurement: str | None = None, estimator: str | None = None,
                    manifold: str | None = None, shaper: bool | None = None,
-                   duration: float | None = None, parameters: Mapping[str, Any] | None = None,
+                   shaper_mode: str | None = None, duration: float | None = None, parameters: Mapping[str, Any] | None = None,
                    out_dir: str | Path | None = None, plots: bool = True,
                    profile_ticks: bool = False) -> RunResult:
     """Run a scenario in closed loop and evaluate it; optionally write run.csv, metrics.json, PNGs.
@@ -293,13 +295,14 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
     Parameters
     ----------
     scenario : name (``paper-step``), YAML path, mapping or :class:`Scenario`
-    controller : 'synergetic' | 'synergetic-nonadaptive' | 'pid' (default: scenario, else synergetic)
+    controller : 'synergetic' | 'synergetic-nonadaptive' | 'pid' | 'lqr' (default: scenario, else synergetic)
     measurement : 'encoder' (quantised angles, the rig) | 'exact' (true state, estimator 'exact');
         default: scenario, else encoder
     estimator : 'kalman' | 'levant' | 'difference' (default: config ``estimator.kind``);
         ignored with exact measurement
     manifold : 'printed' | 'tracking' (default: config ``synergetic.manifold``)
     shaper : False turns the reference shaper off (raw setpoint to the law)
+    shaper_mode : 'fixed' | 'min-time' (default: config ``shaper.mode``; docs/planner.md)
     duration : s, overrides the scenario's
     parameters : dotted overrides applied after the scenario's
     out_dir : folder for the files; None writes nothing
@@ -325,7 +328,9 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
         params['synergetic.manifold'] = _choice(manifold, 'manifold', MANIFOLDS, 'option')
     if shaper is not None:
         params['shaper.enabled'] = bool(shaper)
-    plant_cfg, gains, pid_cfg = _configs(params, sc.source)
+    if shaper_mode is not None:
+        params['shaper.mode'] = _choice(shaper_mode, 'shaper_mode', SHAPER_MODES, 'option')
+    plant_cfg, gains, pid_cfg, lqr_cfg = _configs(params, sc.source)
     controller = _choice(controller, 'controller', CONTROLLERS, 'option') or sc.controller or 'synergetic'
     measurement = _choice(measurement, 'measurement', MEASUREMENTS, 'option') or sc.measurement or 'encoder'
     if duration is not None:
@@ -344,7 +349,7 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                   substeps=SUBSTEPS)
     link_enc = Encoder.from_config(plant_cfg.link_encoder)
     motor_enc = Encoder.from_config(plant_cfg.motor_encoder)
-    loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est)
+    loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est, lqr=lqr_cfg)
     x0 = plant.x
     if measurement == 'encoder':
         loop.reset(link_angle=link_enc.measure(x0[0]), motor_angle=motor_enc.measure(x0[2]))
@@ -392,7 +397,8 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                                        segments=segments, tracking=tracking)
     options = {'controller': controller, 'measurement': measurement, 'estimator': est,
                'manifold': gains.manifold, 'adaptation': gains.adaptation,
-               'shaper': bool(gains.shaper.enabled), 'duration_s': run_duration,
+               'shaper': bool(gains.shaper.enabled), 'shaper_mode': gains.shaper.mode,
+               'voltage_margin_V': gains.shaper.voltage_margin, 'duration_s': run_duration,
                'control_period_s': dt, 'substeps': SUBSTEPS, 'disturbance': sc.disturbance_spec,
                'friction': sc.friction_spec, 'initial_state': list(sc.initial_state),
                'trajectory': sc.trajectory_spec, 'source': sc.source, 'faults': faults,
@@ -453,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--estimator', choices=ESTIMATORS, help='default: estimator.kind of the config')
     p.add_argument('--manifold', choices=MANIFOLDS, help='default: synergetic.manifold of the config')
     p.add_argument('--no-shaper', action='store_true', help='feed the raw setpoint to the law')
+    p.add_argument('--shaper-mode', choices=SHAPER_MODES,
+                   help='fixed: merge duration from the limits; min-time: shortest move within the voltage '
+                        '(default: shaper.mode of the config)')
     p.add_argument('--duration', type=float, metavar='S', help='s, overrides the scenario\'s')
     p.add_argument('--param', action='append', default=[], metavar='KEY=VALUE',
                    help='dotted parameter override, e.g. synergetic.K=-60 (repeatable)')
@@ -494,7 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         res = run_experiment(sc, controller=args.controller, measurement=args.measurement,
                              estimator=args.estimator, manifold=args.manifold,
-                             shaper=False if args.no_shaper else None, duration=args.duration,
+                             shaper=False if args.no_shaper else None, shaper_mode=args.shaper_mode,
+                             duration=args.duration,
                              parameters=_parse_params(args.param), out_dir=out_dir,
                              plots=not args.no_plots)
         wall = time.perf_counter() - t0
@@ -503,7 +513,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     o = res.options
     print(f'{sc.name}: {o["controller"]}, measurement {o["measurement"]} (estimator {o["estimator"]}), '
-          f'manifold {o["manifold"]}, shaper {"on" if o["shaper"] else "off"}, {o["duration_s"]:g} s '
+          f'manifold {o["manifold"]}, shaper {o["shaper_mode"] if o["shaper"] else "off"}, {o["duration_s"]:g} s '
           f'in {wall:.2f} s wall')
     # the paper's numbers only beside the paper's cases
     print(_metrics.table1_markdown(res.metrics, paper=sc.name.startswith('paper-')))

@@ -9,15 +9,16 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional, Sequence
 
-from fjm_description.config import PidConfig, PlantConfig, SynergeticConfig
+from fjm_description.config import LqrConfig, PidConfig, PlantConfig, SynergeticConfig
 
 from .estimator import ExactState, make_estimator
+from .lqr import LqrController
 from .pid import PidController
 from .shaper import ReferenceShaper
 from .synergetic import SynergeticLaw
 from .trajectories import ReferenceSample
 
-CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid')
+CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid', 'lqr')
 
 
 class LoopOutput(NamedTuple):
@@ -49,21 +50,24 @@ class ControlLoop:
     plant : model used by the estimator and the law
     gains : synergetic gains and options (also the shaper and estimator settings)
     controller : 'synergetic' (eq. (21) with adaptation), 'synergetic-nonadaptive'
-        (eq. (12)) or 'pid' (baseline)
+        (eq. (12)), 'pid' or 'lqr' (baselines)
     pid : PID gains for ``controller='pid'``
+    lqr : LQR weights for ``controller='lqr'`` (baseline, fjm_controller.lqr)
     estimator : overrides ``gains.estimator`` ('kalman' | 'levant' | 'difference' | 'exact')
     """
 
     def __init__(self, plant: PlantConfig, gains: SynergeticConfig, controller: str = 'synergetic',
-                 pid: Optional[PidConfig] = None, estimator: Optional[str] = None):
+                 pid: Optional[PidConfig] = None, estimator: Optional[str] = None,
+                 lqr: Optional[LqrConfig] = None):
         self.plant = plant
         self.gains = gains
         self.pid_config = pid or PidConfig(control_period=gains.control_period)
         self.estimator_kind = estimator or gains.estimator
         self.estimator = make_estimator(self.estimator_kind, plant, gains.control_period, gains.observer)
-        self.shaper = ReferenceShaper(gains.shaper)
+        self.shaper = ReferenceShaper(gains.shaper, plant, disturbance=self._disturbance_estimate)
         self.law = SynergeticLaw(plant, gains)
         self.pid = PidController(plant, self.pid_config)
+        self.lqr = LqrController(plant, lqr or LqrConfig(), gains.control_period)
         self.set_controller(controller)
         self.reset(0.0, 0.0)
 
@@ -76,7 +80,7 @@ class ControlLoop:
 
     # -- configuration, applied between ticks ---------------------------------------------
     def set_controller(self, name: str) -> None:
-        """Select 'synergetic', 'synergetic-nonadaptive' or 'pid'."""
+        """Select 'synergetic', 'synergetic-nonadaptive', 'pid' or 'lqr'."""
         if name not in CONTROLLERS:
             raise ValueError(f'controller = {name!r} is not one of {", ".join(CONTROLLERS)}')
         self.controller = name
@@ -91,6 +95,7 @@ class ControlLoop:
                              or gains.control_period != self.gains.control_period)
         self.gains = gains
         self.shaper.cfg = gains.shaper
+        self.shaper.plant = self.plant
         self._apply_law_gains()
         if rebuild_estimator:
             self.estimator_kind = gains.estimator
@@ -100,11 +105,18 @@ class ControlLoop:
             self.estimator.reset(x[0], x[2])
         if plant is not None:
             self.pid = PidController(self.plant, self.pid_config)
+        if plant is not None or gains.control_period != self.lqr.period:
+            self.lqr.set_gains(self.lqr.cfg, gains.control_period, self.plant)
 
     def set_pid(self, pid: PidConfig) -> None:
         """New PID gains; the integrator is kept."""
         self.pid_config = pid
         self.pid.set_gains(pid)
+
+    def set_lqr(self, lqr: LqrConfig) -> None:
+        """New LQR weights (the gain is designed again); the integrator is kept."""
+        if lqr != self.lqr.cfg:
+            self.lqr.set_gains(lqr)
 
     def _apply_law_gains(self) -> None:
         g = self.gains
@@ -122,6 +134,7 @@ class ControlLoop:
         self.shaper.reset(link_angle)
         self.law.reset()
         self.pid.reset()
+        self.lqr.reset()
         self._u_prev = 0.0
         self._t = 0.0
         self._stalled = False
@@ -130,6 +143,12 @@ class ControlLoop:
     def reset_adaptation(self) -> None:
         """Forget the disturbance estimate (d_hat = 0)."""
         self.law.reset()
+
+    def _disturbance_estimate(self) -> float:
+        """N*m, for the min-time shaper's feed-forward: the law's d_hat, else the observer's estimate."""
+        if self.controller.startswith('synergetic'):
+            return self.law.d_hat
+        return float(getattr(self.estimator, 'disturbance', 0.0))
 
     @property
     def d_hat(self) -> float:
@@ -195,6 +214,8 @@ class ControlLoop:
         dt_int = min(dt, 4.0 * self.gains.control_period)
         if self.controller == 'pid':
             out = self.pid.update(x, shaped, dt_int)
+        elif self.controller == 'lqr':
+            out = self.lqr.update(x, shaped, dt_int)
         else:
             out = self.law.update(x, shaped, dt_int)
         if out.fault:

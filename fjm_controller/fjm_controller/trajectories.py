@@ -328,6 +328,17 @@ class PointTrajectory:
             for i in range(n - 1)]
         self.duration = self.times[-1]
 
+    def scaled(self, factor: float) -> 'PointTrajectory':
+        """The same path ``factor`` times slower: times x f, velocities / f, accelerations / f^2."""
+        f = float(factor)
+        return PointTrajectory([t * f for t in self.times], self.positions,
+                               None if self.velocities is None else [v / f for v in self.velocities],
+                               None if self.accelerations is None else [a / f / f for a in self.accelerations])
+
+    def segments_polynomials(self) -> list:
+        """The segments between the points, each a :class:`Polynomial` in the time since its start."""
+        return list(self._segments)
+
     def sample(self, t: float) -> ReferenceSample:
         """x_sp and four derivatives at ``t`` s since start (zero where the spline has none)."""
         times = self.times

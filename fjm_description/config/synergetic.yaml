@@ -19,6 +19,8 @@
       min_duration: 0.5        # s, shortest rest-to-rest move
       max_velocity: 20.0       # rad/s, peak link velocity of a planned move
       max_acceleration: 120.0  # rad/s^2, peak link acceleration of a planned move
+      mode: fixed              # fixed: duration from the limits above; min-time: shortest move within the voltage
+      voltage_margin: 2.0      # V, min-time: feed-forward stays within +-(u_max - voltage_margin) (docs/planner.md)
     estimator:
       kind: kalman             # kalman | levant | difference (docs/estimator.md)
       accel_noise_link: 0.01   # rad/s^2/sqrt(s), unmodelled link acceleration (Kalman process noise)

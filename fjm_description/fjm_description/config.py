@@ -92,12 +92,16 @@ RANGES: dict[str, Range] = {
     'shaper.min_duration': Range(0.0, 60.0),
     'shaper.max_velocity': POS,
     'shaper.max_acceleration': POS,
+    'shaper.mode': Range(choices=('fixed', 'min-time')),
+    'shaper.voltage_margin': Range(0.0, 48.0),
     'estimator.kind': Range(choices=('kalman', 'levant', 'difference', 'exact')),
     'estimator.accel_noise_link': POS, 'estimator.accel_noise_motor': POS,
     'estimator.disturbance_noise': POS,
     'estimator.deadzone_link': Range(0.0, 1.0), 'estimator.deadzone_motor': Range(0.0, 1.0),
     'pid.kp': NONNEG, 'pid.ki': NONNEG, 'pid.kd': NONNEG, 'pid.kl': Range(-1000.0, 1000.0),
     'pid.integral_limit': POS,
+    'lqr.q_link': POS, 'lqr.q_link_velocity': NONNEG, 'lqr.q_motor': NONNEG,
+    'lqr.q_motor_velocity': NONNEG, 'lqr.q_integral': POS, 'lqr.r': POS, 'lqr.integral_limit': POS,
 }
 
 
@@ -165,6 +169,11 @@ class ShaperConfig:
     min_duration: float = 0.5
     max_velocity: float = 20.0
     max_acceleration: float = 120.0
+    #: 'fixed': the duration from min_duration and the kinematic limits; 'min-time': the shortest
+    #: merge whose feed-forward voltage stays within +-(u_max - voltage_margin) (docs/planner.md)
+    mode: str = 'fixed'
+    #: V left for feedback, the error of d_hat and of the model (min-time mode)
+    voltage_margin: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -208,6 +217,19 @@ class PidConfig:
     kl: float = 77.0
     integral_limit: float = 2.0
     control_period: float = 0.0025
+
+
+@dataclass(frozen=True)
+class LqrConfig:
+    """Baseline discrete LQR with integral action (fjm_controller.lqr): weights of Q and R."""
+
+    q_link: float = 40000.0
+    q_link_velocity: float = 1.0
+    q_motor: float = 100.0
+    q_motor_velocity: float = 1.0
+    q_integral: float = 400000.0
+    r: float = 0.01
+    integral_limit: float = 2.0
 
 
 def config_dir() -> Path:
@@ -314,6 +336,13 @@ def pid_from_parameters(params: Mapping[str, Any], source: str = 'parameters') -
     return PidConfig(**values, control_period=_take(params, 'control_period', d.control_period, source))
 
 
+def lqr_from_parameters(params: Mapping[str, Any], source: str = 'parameters') -> LqrConfig:
+    """Build a :class:`LqrConfig` from dotted parameters."""
+    d = LqrConfig()
+    return LqrConfig(**{f.name: _take(params, f'lqr.{f.name}', getattr(d, f.name), source)
+                        for f in dataclasses.fields(LqrConfig)})
+
+
 def load_plant_config(path: str | Path | None = None) -> PlantConfig:
     """Load ``plant.yaml`` (default: the package's) into a validated :class:`PlantConfig`."""
     path = Path(path) if path else config_path('plant.yaml')
@@ -330,6 +359,12 @@ def load_pid_config(path: str | Path | None = None) -> PidConfig:
     """Load ``pid.yaml`` (default: the package's) into a validated :class:`PidConfig`."""
     path = Path(path) if path else config_path('pid.yaml')
     return pid_from_parameters(read_parameters(path), str(path))
+
+
+def load_lqr_config(path: str | Path | None = None) -> LqrConfig:
+    """Load ``lqr.yaml`` (default: the package's) into a validated :class:`LqrConfig`."""
+    path = Path(path) if path else config_path('lqr.yaml')
+    return lqr_from_parameters(read_parameters(path), str(path))
 
 
 def default_parameters() -> dict[str, Any]:
@@ -362,12 +397,15 @@ def default_parameters() -> dict[str, Any]:
     for f in dataclasses.fields(PidConfig):
         if f.name != 'control_period':
             out[f'pid.{f.name}'] = getattr(pid, f.name)
+    lqr = LqrConfig()
+    for f in dataclasses.fields(LqrConfig):
+        out[f'lqr.{f.name}'] = getattr(lqr, f.name)
     return out
 
 
 __all__ = [
     'ConfigError', 'Range', 'RANGES', 'check', 'check_message', 'EncoderConfig', 'PlantConfig',
-    'ShaperConfig', 'ObserverConfig', 'SynergeticConfig', 'PidConfig', 'config_dir', 'config_path', 'read_parameters',
-    'plant_from_parameters', 'synergetic_from_parameters', 'pid_from_parameters',
-    'load_plant_config', 'load_synergetic_config', 'load_pid_config', 'default_parameters',
+    'ShaperConfig', 'ObserverConfig', 'SynergeticConfig', 'PidConfig', 'LqrConfig', 'config_dir', 'config_path', 'read_parameters',
+    'plant_from_parameters', 'synergetic_from_parameters', 'pid_from_parameters', 'lqr_from_parameters',
+    'load_plant_config', 'load_synergetic_config', 'load_pid_config', 'load_lqr_config', 'default_parameters',
 ]

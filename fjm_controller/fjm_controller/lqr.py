@@ -1,0 +1,107 @@
+"""Baseline: discrete LQR with integral action on the linearised model (no rclpy).
+
+Same interface and output as :class:`fjm_controller.synergetic.SynergeticLaw`, so it runs
+through :class:`fjm_controller.loop.ControlLoop` (``controller='lqr'``) with the same
+observer and reference shaper. Quanser's rotary flexible joint lab, the product a user would
+buy instead, ships this kind of controller.
+
+Design (:func:`design_gain`): eq. (7) with the motor line of eq. (6) (J, departure 1)
+linearised at the link angle 0 (the gravity stiffness mgl is added to the link's spring),
+augmented with the integral of the link error, discretised with a zero-order hold over the
+control period, and ``control.dlqr`` (python-control) with ``Q = diag(q_link, q_link_velocity,
+q_motor, q_motor_velocity, q_integral)`` and ``R = r``.
+
+Law: the reference state follows from the flatness of eq. (7),
+``x3_ref = x_sp + (I x_sp'' + mgl sin x_sp)/k`` and its derivative, and
+
+``u = u_ff(x_sp) - K [x1 - x_sp, x2 - x_sp', x3 - x3_ref, x4 - x3_ref', int(x1 - x_sp) dt]``
+
+with ``u_ff`` the flat feed-forward voltage without disturbance
+(:func:`fjm_controller.shaper.feedforward_voltage`, d = 0): the integral takes the input
+disturbance. The integral is frozen while u saturates in the direction it would push
+(no wind-up) and bounded by ``integral_limit`` (rad*s). The disturbance the integral
+holds, ``N K_z z`` (N*m), is reported as ``d_hat``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from fjm_description.config import LqrConfig, PlantConfig
+
+from .shaper import feedforward_voltage
+from .synergetic import LawOutput
+
+
+def linearised_model(plant: PlantConfig) -> tuple:
+    """(A, B) of eq. (7) at x1 = 0 with the integral of x1 as a fifth state (SI units)."""
+    p = plant
+    a = np.array([[0.0, 1.0, 0.0, 0.0, 0.0],
+                  [-(p.k + p.mgl) / p.I, 0.0, p.k / p.I, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0, 0.0],
+                  [p.k / p.J, 0.0, -p.k / p.J, 0.0, 0.0],
+                  [1.0, 0.0, 0.0, 0.0, 0.0]])
+    b = np.array([[0.0], [0.0], [0.0], [p.N / p.J], [0.0]])
+    return a, b
+
+
+def design_gain(plant: PlantConfig, cfg: LqrConfig, period: float) -> np.ndarray:
+    """State-feedback gain K (1 x 5, V per unit of each state) of the discrete LQR, ``control.dlqr``."""
+    import control   # python-control: the ZOH discretisation and the discrete Riccati equation
+    a, b = linearised_model(plant)
+    sys_d = control.c2d(control.ss(a, b, np.eye(5), np.zeros((5, 1))), period, method='zoh')
+    q = np.diag([cfg.q_link, cfg.q_link_velocity, cfg.q_motor, cfg.q_motor_velocity, cfg.q_integral])
+    gain, _, _ = control.dlqr(sys_d.A, sys_d.B, q, np.array([[cfg.r]]))
+    return np.asarray(gain, float).reshape(5)
+
+
+class LqrController:
+    """Discrete LQR with integral action and flat feed-forward; see the module docstring."""
+
+    def __init__(self, plant: PlantConfig, cfg: LqrConfig, period: float = 0.0025):
+        self.plant = plant
+        self.set_gains(cfg, period)
+        self.reset()
+
+    def set_gains(self, cfg: LqrConfig, period: float | None = None, plant: PlantConfig | None = None) -> None:
+        """New weights (and model or period): the gain is designed again; the integral is kept."""
+        if plant is not None:
+            self.plant = plant
+        if period is not None:
+            self.period = period
+        self.cfg = cfg
+        #: K of u = u_ff - K [dx1, dx2, dx3, dx4, z]
+        self.gain = design_gain(self.plant, cfg, self.period)
+
+    def reset(self) -> None:
+        """Zero the error integral."""
+        self.integral = 0.0
+
+    def update(self, x: Sequence[float], ref: Sequence[float], dt: float) -> LawOutput:
+        """Voltage for state ``x`` (rad, rad/s, rad, rad/s) and reference ``ref`` (x_sp ... x_sp'''')."""
+        vals = (*x, *ref, dt)
+        if len(vals) != 10 or not all(math.isfinite(v) for v in vals):
+            return LawOutput(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 'nan_measurement')
+        p = self.plant
+        r, r1, r2, r3, r4 = ref
+        # reference state from the flatness of eq. (7)
+        x3r = r + (p.I * r2 + p.mgl * math.sin(r)) / p.k
+        x4r = r1 + (p.I * r3 + p.mgl * math.cos(r) * r1) / p.k
+        e1 = x[0] - r
+        k1, k2, k3, k4, kz = self.gain
+        u_unsat = (feedforward_voltage(p, r, r1, r2, r4)
+                   - (k1 * e1 + k2 * (x[1] - r1) + k3 * (x[2] - x3r) + k4 * (x[3] - x4r) + kz * self.integral))
+        umax = p.u_max
+        saturated = abs(u_unsat) > umax
+        u = umax if u_unsat > umax else -umax if u_unsat < -umax else u_unsat
+        # conditional integration: frozen while saturated in the direction the integral pushes
+        push = -kz * e1
+        if not ((u_unsat > umax and push > 0) or (u_unsat < -umax and push < 0)):
+            lim = self.cfg.integral_limit
+            z = self.integral + e1 * dt
+            self.integral = lim if z > lim else -lim if z < -lim else z
+        d_hold = p.N * kz * self.integral      # the input disturbance the integral cancels, N*m
+        return LawOutput(u, u_unsat, saturated, 0.0, 0.0, 0.0, 0.0, 0.0, d_hold)
