@@ -26,7 +26,10 @@ def main() -> None:
              'SHAPES = (']
     for wt in SHAPE_OMEGA_T:
         coeffs = voltage_optimal_shape(wt)
-        lines.append('    (' + ', '.join(f'{c!r}' for c in coeffs) + '),')
+        lines.append('    (')
+        for i in range(0, len(coeffs), 4):
+            lines.append('        ' + ', '.join(f'{c!r}' for c in coeffs[i:i + 4]) + ',')
+        lines.append('    ),')
     lines.append(')')
     text = '\n'.join(lines) + '\n'
     OUT.write_text(text)

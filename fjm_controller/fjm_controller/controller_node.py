@@ -80,8 +80,8 @@ estimator predicts over the missing sample instead of correcting with the old an
 
 Parameters
 ----------
-Everything of ``fjm_description/config/{plant,synergetic,pid}.yaml`` (same names), plus
-``controller`` (synergetic | synergetic-nonadaptive | pid), ``stale_timeout`` (s),
+Everything of ``fjm_description/config/{plant,synergetic,pid,lqr}.yaml`` (same names), plus
+``controller`` (synergetic | synergetic-nonadaptive | pid | lqr), ``stale_timeout`` (s),
 ``autostart`` (enable at the first valid sample), ``phase_lock`` / ``phase_offset`` (s; see
 below), ``realtime_priority`` (SCHED_FIFO priority, 0 = normal scheduling) and ``executor``
 (events | single), the last two read-only. A change at runtime is validated in the
@@ -104,8 +104,8 @@ import statistics
 import sys
 import time
 
-from fjm_description.config import (ConfigError, Range, default_parameters, pid_from_parameters,
-                                    plant_from_parameters, synergetic_from_parameters)
+from fjm_description.config import (ConfigError, Range, default_parameters, lqr_from_parameters,
+                                    pid_from_parameters, plant_from_parameters, synergetic_from_parameters)
 from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS, RELIABLE_INPUT_QOS,
                                         Diagnostics, ParamSpec, attach_parameter_validation, declare_parameters,
                                         labelled_array, run_node, unknown_overrides)
@@ -131,7 +131,7 @@ OTHER_FAULT = 6
 
 CONTROLLER_PARAMETERS = {
     'controller': ParamSpec('synergetic', Range(choices=CONTROLLERS),
-                            'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12) or pid'),
+                            'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12), pid or lqr'),
     'stale_timeout': ParamSpec(0.05, Range(0.0, 10.0, low_open=True),
                                'fault when no /joint_states sample came for this long, s'),
     'autostart': ParamSpec(True, None, 'enable at the first valid /joint_states sample'),
@@ -170,7 +170,7 @@ class SynergeticNode(Node):
             self.get_logger().warn(f'ignoring parameter {name!r}: the controller has no such parameter')
         p = self.params
         self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
-                                controller=p['controller'], pid=pid_from_parameters(p))
+                                controller=p['controller'], pid=pid_from_parameters(p), lqr=lqr_from_parameters(p))
         self._changed = False
         attach_parameter_validation(self, CONTROLLER_PARAMETERS, on_change=self._on_change,
                                     extra_check=_extra_check)
@@ -283,6 +283,7 @@ class SynergeticNode(Node):
                 loop.set_controller(p['controller'])
             loop.set_gains(gains, plant if plant != loop.plant else None)
             loop.set_pid(pid)
+            loop.set_lqr(lqr_from_parameters(p))
         except (ConfigError, ValueError) as exc:   # validated already; keep the old law
             self.get_logger().error(f'parameter change not applied: {exc}')
         if p['control_period'] != self.period or \
@@ -347,7 +348,7 @@ class SynergeticNode(Node):
                 vel = [pt.velocities[j] for pt in pts] if all(len(pt.velocities) > j for pt in pts) else None
                 acc = [pt.accelerations[j] for pt in pts] \
                     if vel is not None and all(len(pt.accelerations) > j for pt in pts) else None
-                traj = PointTrajectory(times, pos, vel, acc)
+                traj = self.loop.shaper.fit_trajectory(PointTrajectory(times, pos, vel, acc))
                 stamp = msg.header.stamp
                 if stamp.sec == 0 and stamp.nanosec == 0:
                     t0 = now
@@ -585,7 +586,9 @@ class SynergeticNode(Node):
             predicted_ticks=self.predicted_ticks, max_period=self._period_max,
             rephases=self.rephases,
             references=self.references, references_rejected=self.references_rejected,
-            saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat)
+            saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,
+            trajectories_stretched=self.loop.shaper.stretched_trajectories,
+            last_stretch_factor=self.loop.shaper.last_stretch)
         self._period_max = 0.0
 
 

@@ -287,7 +287,8 @@ def _configs(params: Mapping[str, Any], source: str):
 def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str | None = None,
                    measurement: str | None = None, estimator: str | None = None,
                    manifold: str | None = None, shaper: bool | None = None,
-                   shaper_mode: str | None = None, duration: float | None = None, parameters: Mapping[str, Any] | None = None,
+                   shaper_mode: str | None = None, duration: float | None = None,
+                   parameters: Mapping[str, Any] | None = None,
                    out_dir: str | Path | None = None, plots: bool = True,
                    profile_ticks: bool = False) -> RunResult:
     """Run a scenario in closed loop and evaluate it; optionally write run.csv, metrics.json, PNGs.
