@@ -103,3 +103,40 @@ def test_lqr_case1_on_encoders_settles_without_overshoot_and_rejects_d(mode):
     assert m['max_abs_u_V'] <= 12.0 and m['u_total_variation_V'] <= 200.0
     # the integral holds the input disturbance: N K_z z -> d = 50 N*m by the end
     assert res.data['d_hat'][-1] == pytest.approx(50.0, rel=0.05)
+
+
+# --- live: controller:=lqr -----------------------------------------------------------------
+
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
+
+
+def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
+    """sim + the controller node with controller:=lqr; d = 50 N*m switched on: it holds the link with about -50/30 V.
+
+    The plant rests with d = 0 while the stack comes up, as fjm-run does it: the LQR does not
+    recover a link that d spun up while a start-up stall held 0 V (docs/planner.md).
+    """
+    pytest.importorskip('rclpy')
+    from nodeproc import CONFIG, Probe, wait_until_driving
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+    files = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml', CONFIG / 'lqr.yaml']
+    procs.start('sim', params_files=files[:1], params={'disturbance.value': 0.0})
+    ctl = procs.start('synergetic', params_files=files, params={'stale_timeout': 0.25, 'controller': 'lqr'})
+    with Probe('lqr_probe') as probe:
+        u = probe.subscribe('/fjm/motor_voltage', Float64)
+        state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
+        joints = probe.subscribe('/joint_states', JointState)
+        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        wait_until_driving(probe, state)
+        start = joints.last().position[0]
+        res = probe.set_parameters('sim', {'disturbance.value': 50.0}, timeout=30.0)
+        assert res[0].successful, res[0].reason
+
+        def holding():
+            recent = [m.data for m in u.messages()[-200:]]
+            return len(recent) == 200 and abs(sum(recent) / 200 + 50.0 / 30.0) < 0.1
+
+        assert probe.wait_for(holding, timeout=15), 'the integral did not take the 50 N*m'
+        assert abs(joints.last().position[0] - start) < 3 * COUNT
+        assert ctl.alive()

@@ -45,7 +45,7 @@ def test_bad_values_are_refused_with_the_reason_and_the_old_value_stays(stack):
         'synergetic.manifold': 'spiral',   # string choice
         'synergetic.k1': float('nan'),
         'estimator.kind': 'exact',         # needs the true state, which a node has not
-        'controller': 'lqr',
+        'controller': 'mpc',
     }
     before = probe.get_parameters('synergetic', list(bad))
     results = probe.set_parameters('synergetic', bad)

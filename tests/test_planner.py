@@ -199,13 +199,13 @@ def test_min_time_is_faster_than_the_fixed_merge_on_both_steps():
 
 # --- no divergence -------------------------------------------------------------------------
 
-def closed_loop(true_plant, model, steps, duration, initial, controller='synergetic', d=50.0):
+def closed_loop(true_plant, model, steps, duration, initial, controller='synergetic', d=50.0, gains=MIN_TIME):
     """Encoders + Kalman + ControlLoop(model) on fjm_sim's Plant(true_plant); returns t, x_sp, x1, u arrays."""
     plant = Plant(true_plant, (initial, 0.0, initial + true_plant.mgl * math.sin(initial) / true_plant.k, 0.0),
                   disturbance=lambda t: d, substeps=10)
     link = Encoder.from_config(true_plant.link_encoder)
     motor = Encoder.from_config(true_plant.motor_encoder)
-    loop = ControlLoop(model, MIN_TIME, controller=controller)
+    loop = ControlLoop(model, gains, controller=controller)
     loop.reset(link.measure(plant.x[0]), motor.measure(plant.x[2]))
     traj = StepSequence(steps, initial=initial)
     n = int(round(duration / DT))
@@ -231,21 +231,21 @@ def test_no_step_between_minus_pi_and_pi_diverges(start, goal, d):
 
 
 # Fixed draws of +-20 % errors of what the controller believes (m, k, J, I, l, N), as factors
-# true / believed. The first two hold; the last two (N and k 20 % low with J 20 % high) diverge
-# with the min-time plan, for both controllers and any margin up to 5 V measured (docs/planner.md).
+# true / believed, with the voltage margin each needs. The first two hold with the default 2 V.
+# The last two (N and k 20 % low, J 20 % high: the plant needs up to 1.5 x the planned voltage)
+# diverge with 2 V for both controllers, and hold with 7 V (6 V is enough for the synergetic law;
+# measured, docs/planner.md).
 MODEL_ERRORS = [
-    pytest.param(dict(m=0.8, k=1.2, J=0.8, I=1.2, l=0.8, N=1.2), id='N+20,k+20,J-20'),
-    pytest.param(dict(m=1.2, k=1.2, J=0.8, I=0.8, l=1.2, N=1.2), id='N+20,k+20,J-20,I-20'),
-    pytest.param(dict(m=1.2, k=0.8, J=1.2, I=0.8, l=1.2, N=0.8), id='N-20,k-20,J+20,I-20',
-                 marks=pytest.mark.xfail(strict=True, reason='measured: diverges (docs/planner.md)')),
-    pytest.param(dict(m=0.8, k=0.8, J=1.2, I=1.2, l=0.8, N=0.8), id='N-20,k-20,J+20,I+20',
-                 marks=pytest.mark.xfail(strict=True, reason='measured: diverges (docs/planner.md)')),
+    pytest.param(dict(m=0.8, k=1.2, J=0.8, I=1.2, l=0.8, N=1.2), 2.0, id='N+20,k+20,J-20-margin2'),
+    pytest.param(dict(m=1.2, k=1.2, J=0.8, I=0.8, l=1.2, N=1.2), 2.0, id='N+20,k+20,J-20,I-20-margin2'),
+    pytest.param(dict(m=1.2, k=0.8, J=1.2, I=0.8, l=1.2, N=0.8), 7.0, id='N-20,k-20,J+20,I-20-margin7'),
+    pytest.param(dict(m=0.8, k=0.8, J=1.2, I=1.2, l=0.8, N=0.8), 7.0, id='N-20,k-20,J+20,I+20-margin7'),
 ]
 
 
 @pytest.mark.parametrize('controller', ['synergetic', 'lqr'])
-@pytest.mark.parametrize('error', MODEL_ERRORS)
-def test_min_time_case1_does_not_diverge_with_20_percent_model_errors(error, controller):
+@pytest.mark.parametrize('error, margin', MODEL_ERRORS)
+def test_min_time_case1_does_not_diverge_with_20_percent_model_errors(error, margin, controller):
     """The true plant is off by 20 % in each parameter; the controller and the planner use the nominal model.
 
     Not diverging: the link stays within 0.3 rad beyond the targets and, over the last 0.5 s of
@@ -253,9 +253,48 @@ def test_min_time_case1_does_not_diverge_with_20_percent_model_errors(error, con
     up to 60 mrad off after 2.5 s, as d_hat still converges).
     """
     true = dataclasses.replace(PLANT, **{k: getattr(PLANT, k) * v for k, v in error.items()})
+    gains = SynergeticConfig(shaper=ShaperConfig(mode='min-time', voltage_margin=margin))
     t, _, x1, u = closed_loop(true, PLANT, [(0.0, math.pi / 2), (2.5, -math.pi / 2)], 5.0, 0.0,
-                              controller=controller)
+                              controller=controller, gains=gains)
     assert np.abs(x1).max() < math.pi / 2 + 0.3
     for t_end, target in ((2.5, math.pi / 2), (5.0, -math.pi / 2)):
         rest = x1[(t > t_end - 0.5) & (t < t_end)]
         assert np.abs(rest - target).max() < 0.1 and np.ptp(rest) < 0.005
+
+
+# --- live: the controller says on /diagnostics that it stretched a JointTrajectory ----------
+
+pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
+
+
+def test_the_controller_node_reports_a_stretched_trajectory_on_diagnostics(procs):
+    """A 2-point /fjm/reference 0 -> pi/2 in 0.15 s to a min-time controller: counted and its factor > 1.5."""
+    pytest.importorskip('rclpy')
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nodeproc import CONFIG, Probe
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    files = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
+    procs.start('synergetic', params_files=files, params={'shaper.mode': 'min-time'})
+    with Probe('stretch_probe') as probe:
+        diag = probe.subscribe('/diagnostics', DiagnosticArray)
+        procs.wait_for(lambda: probe.count_subscribers('/fjm/reference') > 0, 30, 'the controller to come up')
+
+        def values():
+            for m in reversed(diag.messages()):
+                for s in m.status:
+                    if s.name == 'synergetic':
+                        return {kv.key: kv.value for kv in s.values}
+            return {}
+
+        assert probe.wait_for(lambda: values().get('trajectories_stretched') == '0', timeout=30)
+        pts = [JointTrajectoryPoint(positions=[0.0], velocities=[0.0], accelerations=[0.0],
+                                    time_from_start=Duration(sec=0, nanosec=0)),
+               JointTrajectoryPoint(positions=[math.pi / 2], velocities=[0.0], accelerations=[0.0],
+                                    time_from_start=Duration(sec=0, nanosec=150_000_000))]
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=pts))
+        assert probe.wait_for(lambda: values().get('trajectories_stretched') == '1', timeout=30)
+        factor = float(values()['last_stretch_factor'])
+        expected = stretch_factor(PointTrajectory([0.0, 0.15], [0.0, math.pi / 2], [0.0, 0.0], [0.0, 0.0]),
+                                  PLANT, 0.0, LIMIT, 20.0)
+        assert factor == pytest.approx(expected, rel=1e-5) and factor > 1.5
