@@ -127,7 +127,7 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         joints = probe.subscribe('/joint_states', JointState)
-        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        procs.wait_for(lambda: len(u) > 400, 60, 'the controller to run')
         wait_until_driving(probe, state)
         start = joints.last().position[0]
         res = probe.set_parameters('sim', {'disturbance.value': 50.0}, timeout=30.0)

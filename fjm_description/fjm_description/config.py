@@ -405,7 +405,8 @@ def default_parameters() -> dict[str, Any]:
 
 __all__ = [
     'ConfigError', 'Range', 'RANGES', 'check', 'check_message', 'EncoderConfig', 'PlantConfig',
-    'ShaperConfig', 'ObserverConfig', 'SynergeticConfig', 'PidConfig', 'LqrConfig', 'config_dir', 'config_path', 'read_parameters',
+    'ShaperConfig', 'ObserverConfig', 'SynergeticConfig', 'PidConfig', 'LqrConfig', 'config_dir', 'config_path',
+    'read_parameters',
     'plant_from_parameters', 'synergetic_from_parameters', 'pid_from_parameters', 'lqr_from_parameters',
     'load_plant_config', 'load_synergetic_config', 'load_pid_config', 'load_lqr_config', 'default_parameters',
 ]
