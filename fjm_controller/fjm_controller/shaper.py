@@ -476,19 +476,25 @@ def stretch_factor(traj: PointTrajectory, plant: PlantConfig, d_hat: float, u_li
     segments = traj.segments_polynomials()
     if not segments:
         return 1.0
-    tau = np.linspace(0.0, 1.0, 17)
-    samples = []
-    for seg in segments:
-        t = tau * seg.duration
-        samples.append([np.polyval(rev, t) for rev in seg._d])
+    # every segment's samples side by side (Horner over a padded coefficient matrix): one
+    # evaluation per trial factor, about 1 ms for 100 segments
+    t = np.linspace(0.0, 1.0, 17)[None, :] * np.array([seg.duration for seg in segments])[:, None]
+
+    def values(k):
+        rows = [seg._d[k] for seg in segments]
+        width = max(len(r) for r in rows)
+        coeffs = np.array([[0.0] * (width - len(r)) + list(r) for r in rows])   # highest degree first
+        acc = np.zeros_like(t)
+        for j in range(width):
+            acc = acc * t + coeffs[:, j:j + 1]
+        return acc.ravel()
+
+    p, v, a, snap = (values(k) for k in (0, 1, 2, 4))
 
     def fits(f):
-        for d in samples:
-            v, a = d[1] / f, d[2] / f ** 2
-            u = feedforward_voltage(plant, d[0], v, a, d[4] / f ** 4, d_hat)
-            if u_limit <= 0 or np.max(np.abs(u)) > u_limit or np.max(np.abs(v)) > v_max:
-                return False
-        return True
+        vf, af = v / f, a / f ** 2
+        u = feedforward_voltage(plant, p, vf, af, snap / f ** 4, d_hat)
+        return u_limit > 0 and np.abs(u).max() <= u_limit and np.abs(vf).max() <= v_max
 
     if fits(1.0):
         return 1.0
