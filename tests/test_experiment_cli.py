@@ -142,7 +142,7 @@ BAD = [
     ({**SHORT, 'disturbance': {'kind': 'gust'}}, 'disturbance'),
     ({**SHORT, 'friction': {'coulomb': 0.1, 'stiction': 1}}, 'friction.stiction'),
     ({**SHORT, 'initial_state': [0, 0, 0]}, 'initial_state'),
-    ({**SHORT, 'controller': 'lqr'}, 'controller'),
+    ({**SHORT, 'controller': 'mpc'}, 'controller'),
     ({**SHORT, 'parameters': {'synergetic.KK': -90}}, 'synergetic.KK'),
     ({**SHORT, 'parameters': {'synergetic.beta': 1.5}}, 'synergetic.beta'),
     ({**SHORT, 'parameters': {'plant.m': -1}}, 'plant.m'),
@@ -171,7 +171,7 @@ def test_bad_scenario_exit_code_from_the_console_script(tmp_path):
 
 @pytest.mark.parametrize('argv, text', [
     (['no-such-scenario'], 'no-such-scenario'),
-    (['paper-step', '--controller', 'lqr'], 'lqr'),
+    (['paper-step', '--controller', 'mpc'], 'mpc'),
     (['paper-step', '--param', 'synergetic.K=5'], 'synergetic.K'),
     ([], 'scenario'),
 ])

@@ -84,6 +84,8 @@ class ControlLoop:
         if name not in CONTROLLERS:
             raise ValueError(f'controller = {name!r} is not one of {", ".join(CONTROLLERS)}')
         self.controller = name
+        if name == 'lqr':
+            self.lqr.gain       # designed now (python-control), not in the first tick
         self._apply_law_gains()
 
     def set_gains(self, gains: SynergeticConfig, plant: Optional[PlantConfig] = None) -> None:

@@ -73,8 +73,18 @@ class LqrController:
         if period is not None:
             self.period = period
         self.cfg = cfg
-        #: K of u = u_ff - K [dx1, dx2, dx3, dx4, z]
-        self.gain = design_gain(self.plant, cfg, self.period)
+        self._gain = None
+
+    @property
+    def gain(self) -> np.ndarray:
+        """K of ``u = u_ff - K [dx1, dx2, dx3, dx4, z]``, designed at first use.
+
+        Lazily: importing python-control costs about a second of CPU, which a loop that never
+        runs the LQR (every other controller) should not pay.
+        """
+        if self._gain is None:
+            self._gain = design_gain(self.plant, self.cfg, self.period)
+        return self._gain
 
     def reset(self) -> None:
         """Zero the error integral."""
