@@ -95,8 +95,8 @@ estimator predicts over the missing sample instead of correcting with the old an
 
 Parameters
 ----------
-Everything of ``fjm_description/config/{plant,synergetic,pid}.yaml`` (same names), plus
-``controller`` (synergetic | synergetic-nonadaptive | pid), ``stale_timeout`` (s),
+Everything of ``fjm_description/config/{plant,synergetic,pid,lqr}.yaml`` (same names), plus
+``controller`` (synergetic | synergetic-nonadaptive | pid | lqr), ``stale_timeout`` (s),
 ``fault_policy`` (recover | latch), ``recovery_time`` (s), ``max_transients``,
 ``transient_window`` (s), ``limits.enabled``, ``limits.position_margin`` (rad; the limits
 themselves are the URDF's, :mod:`fjm_description.limits`), ``autostart`` (enable at the first
@@ -122,8 +122,8 @@ import statistics
 import sys
 import time
 
-from fjm_description.config import (ConfigError, Range, default_parameters, pid_from_parameters,
-                                    plant_from_parameters, synergetic_from_parameters)
+from fjm_description.config import (ConfigError, Range, default_parameters, lqr_from_parameters,
+                                    pid_from_parameters, plant_from_parameters, synergetic_from_parameters)
 from fjm_description.limits import load_limits
 from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUBLISHER_QOS, RELIABLE_INPUT_QOS,
                                         Diagnostics, ParamSpec, attach_parameter_validation, declare_parameters,
@@ -146,7 +146,7 @@ STATE_FIELDS = ('psi1', 'psi2', 'psi3', 'error', 'x1_hat', 'x2_hat', 'x3_hat', '
 
 CONTROLLER_PARAMETERS = {
     'controller': ParamSpec('synergetic', Range(choices=CONTROLLERS),
-                            'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12) or pid'),
+                            'control law: synergetic (eq. 21), synergetic-nonadaptive (eq. 12), pid or lqr'),
     'stale_timeout': ParamSpec(0.05, Range(0.0, 10.0, low_open=True),
                                'fault when no /joint_states sample came for this long, s'),
     'fault_policy': ParamSpec('recover', Range(choices=POLICIES),
@@ -198,7 +198,7 @@ class SynergeticNode(Node):
         p = self.params
         self.joint_limits = load_limits()
         self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
-                                controller=p['controller'], pid=pid_from_parameters(p))
+                                controller=p['controller'], pid=pid_from_parameters(p), lqr=lqr_from_parameters(p))
         self.policy = FaultPolicy(p['fault_policy'], p['max_transients'], p['transient_window'])
         self.motion = MotionFit(max(p['recovery_time'], 0.02))
         self._apply_limits()
@@ -329,6 +329,7 @@ class SynergeticNode(Node):
                 loop.set_controller(p['controller'])
             loop.set_gains(gains, plant if plant != loop.plant else None)
             loop.set_pid(pid)
+            loop.set_lqr(lqr_from_parameters(p))
             self.policy.configure(p['fault_policy'], p['max_transients'], p['transient_window'])
             self.motion.window = max(p['recovery_time'], 0.02)
             self._apply_limits()
@@ -424,7 +425,7 @@ class SynergeticNode(Node):
                 vel = [pt.velocities[j] for pt in pts] if all(len(pt.velocities) > j for pt in pts) else None
                 acc = [pt.accelerations[j] for pt in pts] \
                     if vel is not None and all(len(pt.accelerations) > j for pt in pts) else None
-                traj = PointTrajectory(times, pos, vel, acc)
+                traj = self.loop.shaper.fit_trajectory(PointTrajectory(times, pos, vel, acc))
                 stamp = msg.header.stamp
                 if stamp.sec == 0 and stamp.nanosec == 0:
                     t0 = now
@@ -733,7 +734,9 @@ class SynergeticNode(Node):
             predicted_ticks=self.predicted_ticks, max_period=self._period_max,
             rephases=self.rephases, references=self.references,
             references_rejected=self.references_rejected, reference_clamps=self.loop.reference_clamps,
-            saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat)
+            saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,
+            trajectories_stretched=self.loop.shaper.stretched_trajectories,
+            last_stretch_factor=self.loop.shaper.last_stretch)
         self._period_max = 0.0
 
 
