@@ -200,20 +200,48 @@ def test_recover_keeps_d_hat_and_starts_from_the_measured_motion():
 # -- the plant with the drive off, and its end stops ----------------------------------------------
 
 def test_an_unpowered_motor_gets_no_disturbance():
-    """0 V applied: the paper's d (the actuator's model error) does not act, so the plant is
-    conservative and its energy stays (RK4 to 1e-6 over 10 s); with the drive on it acts."""
-    plant = Plant(P, x0=(0.5, 0.0, 0.5, 0.0), disturbance=lambda t: 50.0)
-    e0 = energy(plant.x, P)
+    """0 V applied: the paper's d (the actuator's model error) does not act. Without the brake
+    the plant is then conservative (RK4 to 1e-6 over 10 s); the shorted motor's brake only takes
+    energy away; with the drive on, d acts."""
+    free = Plant(P, x0=(0.5, 0.0, 0.5, 0.0), disturbance=lambda t: 50.0, drive_off_damping=0.0)
+    braked = Plant(P, x0=(0.5, 0.0, 0.5, 0.0), disturbance=lambda t: 50.0)
+    e0 = energy(free.x, P)
+    e_prev = e0
     for _ in range(4000):
-        plant.step(0.0, DT)
-    assert abs(energy(plant.x, P) - e0) < 1e-6 * max(1.0, e0)
-    assert plant.disturbance_applied(plant.t) == 0.0
-    plant.step(1e-3, DT)
-    assert plant.disturbance_applied(plant.t) == 50.0
-    always = Plant(P, x0=(0.5, 0.0, 0.5, 0.0), disturbance=lambda t: 50.0, drive_gates_disturbance=False)
+        free.step(0.0, DT)
+        braked.step(0.0, DT)
+        assert energy(braked.x, P) <= e_prev * (1 + 1e-9)
+        e_prev = energy(braked.x, P)
+    assert abs(energy(free.x, P) - e0) < 1e-6 * max(1.0, e0)
+    assert energy(braked.x, P) < 0.5 * e0
+    assert free.disturbance_applied(free.t) == 0.0
+    free.step(1e-3, DT)
+    assert free.disturbance_applied(free.t) == 50.0
+    always = Plant(P, x0=(0.5, 0.0, 0.5, 0.0), disturbance=lambda t: 50.0, drive_gates_disturbance=False,
+                   drive_off_damping=0.0)
     for _ in range(400):
         always.step(0.0, DT)
     assert abs(always.x[2]) > 10.0        # the paper's simulation: d alone spins the motor
+
+
+def test_an_outage_at_full_speed_does_not_throw_the_link_past_its_velocity_limit():
+    """The motor at -30 rad/s (a saturated pi step) when the drive goes off: its energy, 450 J,
+    would swing the link at up to 39 rad/s (sqrt(2 E / I) bounds it at 67 rad/s) if it coasted;
+    the brake of the shorted motor keeps the link under the URDF's 30 rad/s, within the stops."""
+    lim = load_limits()
+    worst = {}
+    for b in (0.0, None):
+        kw = {} if b is None else {'drive_off_damping': b}
+        plant = Plant(P, x0=(-1.5, -5.0, -1.5, -30.0), disturbance=lambda t: 50.0,
+                      end_stops=EndStops.from_limits(lim), **kw)
+        top = 0.0
+        for _ in range(2000):
+            plant.step(0.0, DT)
+            top = max(top, abs(plant.x[1]))
+            assert abs(plant.x[0]) <= lim.link.upper
+        worst[b] = top
+    assert worst[0.0] > lim.link.velocity          # coasting: over the limit
+    assert worst[None] < 0.7 * lim.link.velocity   # braked
 
 
 @pytest.mark.parametrize('restitution', [0.0, 0.5])

@@ -3,7 +3,8 @@
 Every run goes through fjm_controller.experiment.run_experiment, the same code
 as `fjm-experiment`: the plant of fjm_sim (RK4, 10 sub-steps per 2.5 ms),
 quantised encoders (4000 counts/rev on the link), the Kalman observer and the
-law, |u| <= 12 V, d = 50 N*m unless a test says otherwise.
+law, |u| <= 12 V, d = 50 N*m unless a test says otherwise; the paper's model, without the URDF's
+end stops and soft limits (``limits=False``), so a diverging run shows how far it runs away.
 """
 
 import dataclasses
@@ -24,7 +25,7 @@ def run(scenario='paper-step', **options):
     """run_experiment, each distinct run once per test session."""
     key = repr((scenario, sorted(options.items())))
     if key not in _RUNS:
-        _RUNS[key] = run_experiment(scenario, plots=False, **options)
+        _RUNS[key] = run_experiment(scenario, plots=False, limits=False, **options)
     return _RUNS[key]
 
 
@@ -120,7 +121,7 @@ def test_raw_steps_without_the_shaper_diverge(scenario, adaptation, d):
     (with and without adaptation, d = 0 and 50): no segment settles and the link spins away
     (we measure max |x1| of 66-203 rad)."""
     sc = dataclasses.replace(load_scenario(scenario), disturbance=lambda t: d)
-    res = run_experiment(sc, measurement='exact', shaper=False, plots=False,
+    res = run_experiment(sc, limits=False, measurement='exact', shaper=False, plots=False,
                          parameters={'synergetic.adaptation': adaptation})
     assert len(res.metrics['segments']) == (2 if scenario == 'paper-step' else 1)
     assert all(seg['settling_time_s'] is None for seg in res.metrics['segments'])
@@ -176,8 +177,9 @@ def test_reference_derivatives_are_needed_on_a_moving_setpoint():
             return self.traj.sample(t)._replace(acceleration=0.0, jerk=0.0, snap=0.0)
 
     sc = load_scenario('paper-cosine')
-    full = run_experiment(sc, measurement='exact', manifold='tracking', shaper=False, plots=False)
-    cut = run_experiment(dataclasses.replace(sc, trajectory=PositionOnly(sc.trajectory)),
+    full = run_experiment(sc, limits=False, measurement='exact', manifold='tracking', shaper=False,
+                          plots=False)
+    cut = run_experiment(dataclasses.replace(sc, trajectory=PositionOnly(sc.trajectory)), limits=False,
                          measurement='exact', manifold='tracking', shaper=False, plots=False)
     e_full = full.metrics['tracking_max_abs_error_rad']
     e_cut = cut.metrics['tracking_max_abs_error_rad']
@@ -198,13 +200,13 @@ def test_constant_disturbance_is_identified_exactly_given_time():
     """Adaptation: d_hat -> d for a constant d (holding a setpoint for 30 s)."""
     sc = {'name': 'hold', 'duration': 30.0, 'disturbance': 20.0,
           'trajectory': {'kind': 'constant', 'value': 0.5}, 'initial_state': [0.5, 0, 0.5 + 0.0429 * math.sin(0.5), 0]}
-    res = run_experiment(sc, measurement='exact', plots=False)
+    res = run_experiment(sc, limits=False, measurement='exact', plots=False)
     np.testing.assert_allclose(res.data['d_hat'][-1], 20.0, rtol=0.01)
 
 
 def test_printed_adaptation_law_barely_moves():
     """paper-notes item 3: d_hat' = gamma psi1 reaches about 0.03 N*m of 50 after 10 s; e_ss ~ 3.4 mrad."""
-    res = run_experiment(smooth_steps(0.5), measurement='exact', shaper=False, plots=False,
+    res = run_experiment(smooth_steps(0.5), limits=False, measurement='exact', shaper=False, plots=False,
                          parameters={'synergetic.adaptation': 'printed'})
     d, m = rest(res, 10.0)
     assert 0.01 < d['d_hat'][-1] < 0.05      # it moves, but only by hundredths (we measure 0.021)
@@ -220,7 +222,8 @@ def test_printed_gravity_term_settles_half_a_radian_away(monkeypatch):
         self.phi2_gravity_gain = self.plant.mgl / self.plant.I
 
     monkeypatch.setattr(synergetic.SynergeticLaw, 'set_gains', printed)
-    res = run_experiment(smooth_steps(0.5), measurement='exact', shaper=False, plots=False, duration=5.0)
+    res = run_experiment(smooth_steps(0.5), limits=False, measurement='exact', shaper=False, plots=False,
+                         duration=5.0)
     d, m = rest(res, 5.0)
     offset = abs(np.mean(d['x1'][m]) - math.pi / 2)
     assert 0.3 < offset < 0.7

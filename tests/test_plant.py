@@ -15,8 +15,9 @@ X0 = (0.8, -1.5, 0.2, 3.0)
 
 
 def test_energy_is_conserved_without_input_or_disturbance():
-    """u = d = 0: the mechanical energy of eq. (6) is a constant of the motion."""
-    plant = Plant(P, x0=X0, substeps=10)
+    """u = d = 0: the mechanical energy of eq. (6) is a constant of the motion (the model of the
+    paper: no brake of the unpowered motor)."""
+    plant = Plant(P, x0=X0, substeps=10, drive_off_damping=0.0)
     e0 = energy(plant.x, P)
     drift = 0.0
     for _ in range(2000):  # 5 s, through many oscillations of the elastic joint

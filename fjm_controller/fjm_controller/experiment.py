@@ -291,7 +291,7 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                    shaper_mode: str | None = None, duration: float | None = None,
                    parameters: Mapping[str, Any] | None = None,
                    out_dir: str | Path | None = None, plots: bool = True,
-                   profile_ticks: bool = False) -> RunResult:
+                   profile_ticks: bool = False, limits: bool = True) -> RunResult:
     """Run a scenario in closed loop and evaluate it; optionally write run.csv, metrics.json, PNGs.
 
     Parameters
@@ -310,6 +310,8 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
     out_dir : folder for the files; None writes nothing
     plots : write the PNG figures (with ``out_dir``)
     profile_ticks : record the wall time of every ``ControlLoop.step``
+    limits : the URDF's end stops in the plant and soft limits in the loop, as the live stack has
+        them; False: the paper's model, unbounded
 
     Raises
     ------
@@ -347,9 +349,11 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
 
     dt = gains.control_period
     n = int(round(run_duration / dt))
-    limits = load_limits()      # the URDF's: end stops of the plant, soft limits of the loop, as live
+    # the URDF's limits: end stops of the plant, soft limits of the loop, as live; without them the
+    # paper's model (a diverging run runs away instead of ending against a stop)
+    limits = load_limits() if limits else None
     plant = Plant(plant_cfg, sc.initial_state, disturbance=sc.disturbance, friction=sc.friction,
-                  substeps=SUBSTEPS, end_stops=EndStops.from_limits(limits))
+                  substeps=SUBSTEPS, end_stops=EndStops.from_limits(limits) if limits else None)
     link_enc = Encoder.from_config(plant_cfg.link_encoder)
     motor_enc = Encoder.from_config(plant_cfg.motor_encoder)
     loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est, lqr=lqr_cfg,

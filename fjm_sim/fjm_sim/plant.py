@@ -137,6 +137,12 @@ class EndStops:
         return (x1, x2, x3, x4)
 
 
+#: N*m*s/rad at the gear output: the brake of an unpowered geared motor. At 0 V the BTS7960's
+#: low-side switches short the motor, whose back-EMF, through the 1:264 gear, brakes the output;
+#: J / DRIVE_OFF_DAMPING = 0.1 s (not in the paper's model, whose motor is a pure gain).
+DRIVE_OFF_DAMPING = 10.0
+
+
 class Plant:
     """The FJM integrated with fixed-step RK4, voltage held over each step.
 
@@ -144,7 +150,9 @@ class Plant:
     actuator's model errors, section 3.2): while the drive outputs 0 V (an idle or faulted
     controller, a command timeout, a disabled H-bridge) neither ``N u`` nor ``d`` acts, as on
     the rig, where an unpowered motor produces no torque. ``drive_gates_disturbance=False``
-    applies d at all times, as the paper's simulation does.
+    applies d at all times, as the paper's simulation does. At 0 V the shorted motor brakes the
+    motor side with ``drive_off_damping`` (N*m*s/rad), so an outage dissipates the drive's energy
+    instead of handing it to the link.
 
     Parameters
     ----------
@@ -155,12 +163,16 @@ class Plant:
     substeps : RK4 sub-steps per call of :meth:`step`
     end_stops : optional :class:`EndStops`
     drive_gates_disturbance : d acts only while the applied voltage is not 0 V
+    drive_off_damping : N*m*s/rad on the motor side while the applied voltage is 0 V
     """
 
     def __init__(self, p: PlantConfig, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
                  disturbance: Optional[Callable[[float], float]] = None,
                  friction: Optional[Friction] = None, substeps: int = 10,
-                 end_stops: Optional[EndStops] = None, drive_gates_disturbance: bool = True):
+                 end_stops: Optional[EndStops] = None, drive_gates_disturbance: bool = True,
+                 drive_off_damping: float = DRIVE_OFF_DAMPING):
+        if drive_off_damping < 0:
+            raise ValueError(f'drive_off_damping = {drive_off_damping} must be >= 0')
         if substeps < 1:
             raise ValueError(f'substeps = {substeps} must be >= 1')
         self.p = p
@@ -169,6 +181,7 @@ class Plant:
         self.substeps = substeps
         self.end_stops = end_stops
         self.drive_gates_disturbance = drive_gates_disturbance
+        self.drive_off_damping = drive_off_damping
         self.reset(x0)
 
     def reset(self, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), t: float = 0.0) -> None:
@@ -197,6 +210,8 @@ class Plant:
 
     def _rhs(self, t: float, x: Sequence[float]) -> State:
         fr = self.friction.torque(x[3]) if self.friction is not None else 0.0
+        if self._u == 0.0:
+            fr += self.drive_off_damping * x[3]      # the shorted motor's brake
         return dynamics(x, self._u, self.disturbance_applied(t), self.p, fr)
 
     def step(self, u: float, dt: float) -> State:

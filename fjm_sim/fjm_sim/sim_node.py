@@ -16,9 +16,9 @@ away before a controller runs.
 The drive, as on the rig: the input disturbance d (the paper's stand-in for the actuator's model
 errors) acts only while the drive outputs a voltage; at 0 V -- the controller idle or faulted, no
 command for ``command_timeout`` -- the unpowered motor gets neither ``N u`` nor d
-(``drive_gates_disturbance``, :class:`fjm_sim.plant.Plant`), so the link sways under gravity and
-the spring alone and cannot run away. Both joints have mechanical end stops at the URDF's
-``lower``/``upper`` limits (``end_stops``, inelastic by default: :class:`fjm_sim.plant.EndStops`).
+(``drive_gates_disturbance``, :class:`fjm_sim.plant.Plant`), and the shorted motor brakes the motor
+side (``drive_off_damping``), so the link sways under gravity and the spring and cannot run away.
+Both joints have mechanical end stops at the URDF's ``lower``/``upper`` limits (``end_stops``, inelastic by default: :class:`fjm_sim.plant.EndStops`).
 
 Topics
 ------
@@ -50,7 +50,7 @@ step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
 ``.before``, ``.after`` (step: s of sim time, N*m), ``.amplitude``, ``.omega``,
 ``.phase``, ``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb``
 (N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
-x3, x4]; ``drive_gates_disturbance``; ``end_stops``, ``end_stops_restitution``;
+x3, x4]; ``drive_gates_disturbance``; ``drive_off_damping``; ``end_stops``, ``end_stops_restitution``;
 ``wait_for_command``; ``publish_true_state``; ``velocity_window``;
 ``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
 validated (a bad value is refused with the allowed range) and take effect at the
@@ -71,7 +71,7 @@ from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, 
                                         labelled_array, run_node, unknown_overrides)
 from fjm_sim.disturbance import from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
-from fjm_sim.plant import EndStops, Friction, Plant, clamp
+from fjm_sim.plant import DRIVE_OFF_DAMPING, EndStops, Friction, Plant, clamp
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -116,6 +116,8 @@ SIM_PARAMETERS = {
     'drive_gates_disturbance': ParamSpec(True, None, 'the input disturbance d acts only while the drive outputs '
                                          'a voltage (an unpowered motor gives no torque); false: always, as in the '
                                          'paper'),
+    'drive_off_damping': ParamSpec(DRIVE_OFF_DAMPING, Range(0.0, 1e4), 'brake of the unpowered motor at 0 V '
+                                   '(back-EMF of the shorted motor through the gear), N*m*s/rad at the output'),
     'end_stops': ParamSpec(True, None, 'mechanical end stops of both joints at the URDF limits (lower/upper)'),
     'end_stops_restitution': ParamSpec(0.0, Range(0.0, 1.0), 'coefficient of restitution of an end-stop impact'),
     'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], None,
@@ -195,13 +197,15 @@ class SimNode(Node):
         stops = EndStops.from_limits(self._limits, p['end_stops_restitution']) if p['end_stops'] else None
         if getattr(self, 'plant', None) is None:
             self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'], end_stops=stops,
-                               drive_gates_disturbance=p['drive_gates_disturbance'])
+                               drive_gates_disturbance=p['drive_gates_disturbance'],
+                               drive_off_damping=p['drive_off_damping'])
         else:  # keep the state: a new model from the next tick on
             self.plant.p, self.plant.disturbance, self.plant.friction = cfg, dist, fr
             if stops is not None and self.plant.end_stops is not None:
                 stops.impacts = self.plant.end_stops.impacts
             self.plant.end_stops = stops
             self.plant.drive_gates_disturbance = p['drive_gates_disturbance']
+            self.plant.drive_off_damping = p['drive_off_damping']
         self.link_enc = Encoder.from_config(cfg.link_encoder)
         self.motor_enc = Encoder.from_config(cfg.motor_encoder)
         if getattr(self, '_vel_window', None) != p['velocity_window']:
@@ -274,6 +278,7 @@ class SimNode(Node):
         if self._changed:
             self._apply_changes()
         now = time.monotonic_ns()
+        ros_now = self.get_clock().now().nanoseconds
         period_ns = self._period_ns
         due = self._next_due
         if now - due > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
@@ -292,7 +297,7 @@ class SimNode(Node):
             due += missed * period_ns
         while due <= now + period_ns // 2:
             self._integrate_to(due)
-            self._publish(due, now)
+            self._publish(due, now, ros_now)
             due += period_ns
         self._next_due = due
 
@@ -316,7 +321,7 @@ class SimNode(Node):
         self._advance(t0, t)
         self._t_int = max(t, t0)
 
-    def _publish(self, due: int, now: int) -> None:
+    def _publish(self, due: int, now: int, ros_now: int) -> None:
         self.ticks += 1
         plant = self.plant
         x = plant.x
@@ -324,7 +329,9 @@ class SimNode(Node):
         y1 = self.link_enc.measure(x[0])
         y3 = self.motor_enc.measure(x[2])
         # stamp = when the sample was due (the state it holds), on the node clock
-        stamp_ns = self.get_clock().now().nanoseconds - (now - due)
+        # (the node clock read once per tick, with `now`: the stamps of a backlog published in one
+        # tick are then exactly one period apart, however long the publishing takes)
+        stamp_ns = ros_now - (now - due)
         st = self._js.header.stamp
         st.sec, st.nanosec = divmod(stamp_ns, 1_000_000_000)
         self._js_pub.publish(joint_state_msg(st, y1, y3, self.link_vel.update(y1, t),
