@@ -18,7 +18,8 @@ errors) acts only while the drive outputs a voltage; at 0 V -- the controller id
 command for ``command_timeout`` -- the unpowered motor gets neither ``N u`` nor d
 (``drive_gates_disturbance``, :class:`fjm_sim.plant.Plant`), and the shorted motor brakes the motor
 side (``drive_off_damping``), so the link sways under gravity and the spring and cannot run away.
-Both joints have mechanical end stops at the URDF's ``lower``/``upper`` limits (``end_stops``, inelastic by default: :class:`fjm_sim.plant.EndStops`).
+Both joints have mechanical end stops at the URDF's ``lower``/``upper`` limits (``end_stops``,
+inelastic by default: :class:`fjm_sim.plant.EndStops`).
 
 Topics
 ------
