@@ -108,8 +108,10 @@ def test_disabled_the_link_rests_within_its_limits_and_enable_brings_it_back(sta
     x1, x2, ok = _within_limits(true.since(t0))
     assert ok, f'link at up to {x1:.3f} rad, {x2:.3f} rad/s while disabled'
     assert _controller_values(diag).get('state') == 'disabled'
-    # ~/enable false is the user's choice: no automatic recovery overrides it
-    assert all(m.data[16] == 0.0 for _, t, m in state.since(t0 + 0.1))
+    # ~/enable false is the user's choice: no automatic recovery overrides it (from the first
+    # message that shows it: messages sent before may arrive late)
+    after = [m.data[16] for _, t, m in state.since(t0)]
+    assert 0.0 in after and all(e == 0.0 for e in after[after.index(0.0):])
     res = probe.call(SetBool, '/synergetic/enable', SetBool.Request(data=True))
     assert res.success, res.message
     _hold(probe)
@@ -124,7 +126,8 @@ def test_a_reference_beyond_the_soft_limits_is_clamped_and_reported(stack):
     assert probe.wait_for(lambda: _at(true, soft, tol=0.02), timeout=15), true.last().data[1]
     refs = [m.data[11] for _, t, m in state.since(t0) if m.data[16] == 1.0]
     assert refs and max(refs) <= soft + 1e-9
-    assert probe.wait_for(lambda: 'clamped' in str([s.message for s in diag.last().status]), timeout=3)
+    assert probe.wait_for(lambda: any('clamped' in s.message for m in diag.messages() for s in m.status
+                                      if s.name == 'synergetic'), timeout=3)
     assert int(_controller_values(diag)['reference_clamps']) > 0
     x1, x2, ok = _within_limits(true.since(t0))
     assert ok, (x1, x2)

@@ -584,7 +584,12 @@ class SynergeticNode(Node):
             elif self._implausible:
                 self._on_fault('implausible_measurement', now, dt)
         elif self.policy.recovering:
-            if not self._user_disabled and self._ready_to_recover(now):
+            # a NaN or a jump while waiting to recover is as real a fault as while driving
+            if self._rx_ns is not None and not (math.isfinite(self._y1) and math.isfinite(self._y3)):
+                self._on_fault('nan_measurement', now, dt)
+            elif self._implausible:
+                self._on_fault('implausible_measurement', now, dt)
+            elif not self._user_disabled and self._ready_to_recover(now):
                 self._recover(now)
         elif (self.params['autostart'] and not self._autostarted and not self.fault
               and self._fresh(now)):
