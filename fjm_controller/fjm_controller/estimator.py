@@ -16,9 +16,17 @@ paper's case 1 and explains the default:
   order sliding modes) on each angle; model-free.
 * :class:`FiniteDifference`: backward differences; the baseline.
 
-Interface: ``reset(y1, y3)``; ``update(y1, y3, u, dt) -> (x1, x2, x3, x4)``
-where ``y1, y3`` are the angles measured now (rad), ``u`` the voltage applied
-since the previous update (V) and ``dt`` the time since then (s).
+Interface: ``reset(link_angle, motor_angle, link_velocity=0.0, motor_velocity=0.0)``;
+``update(y1, y3, u, dt) -> (x1, x2, x3, x4)`` where ``y1, y3`` are the angles
+measured now (rad), ``u`` the voltage applied since the previous update (V)
+and ``dt`` the time since then (s).
+
+The Kalman observer's equations are written once, against an array namespace
+(:mod:`fjm_description.xp`): :meth:`KalmanObserver.propagate` and
+:meth:`KalmanObserver.correct` take the state as five components, floats for
+the live tick, arrays over trials for :mod:`fjm_controller.batch` (and the
+matrices broadcast over trials: floats, or arrays from
+:meth:`KalmanObserver.models` when each trial has its own period).
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from fjm_description.config import ObserverConfig, PlantConfig
+from fjm_description.xp import SCALAR
 
 
 class FiniteDifference:
@@ -38,9 +47,10 @@ class FiniteDifference:
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
         self.reset(0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad)."""
-        self._y1, self._y3 = y1, y3
+    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
+              motor_velocity: float = 0.0) -> None:
+        """Start at the measured angles (rad); the velocities come from the next difference."""
+        self._y1, self._y3 = link_angle, motor_angle
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Angles as measured, velocities by backward difference (rad, rad/s)."""
@@ -65,9 +75,10 @@ class LevantDifferentiator:
         self.lipschitz = lipschitz
         self.reset(0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad)."""
-        self._z = [[y1, 0.0, 0.0], [y3, 0.0, 0.0]]
+    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
+              motor_velocity: float = 0.0) -> None:
+        """Start at the measured angles (rad) and velocities (rad/s, default at rest)."""
+        self._z = [[link_angle, link_velocity, 0.0], [motor_angle, motor_velocity, 0.0]]
 
     @staticmethod
     def _step(z: list, y: float, L: float, dt: float) -> None:
@@ -170,9 +181,50 @@ class KalmanObserver:
         """The observer's own estimate of the input disturbance, N*m (not the law's d_hat)."""
         return self._z[4]
 
-    def reset(self, y1: float, y3: float) -> None:
-        """Start at rest at the measured angles (rad), zero disturbance."""
-        self._z = [y1, 0.0, y3, 0.0, 0.0]
+    def models(self, dt) -> tuple:
+        """``(Phi, Gam)`` of :meth:`_model` for an array of per-trial periods (s).
+
+        Returns arrays of shape (5, 5, n) and (5, 2, n), so that ``Phi[i][j]`` is the
+        array over trials that :meth:`propagate` multiplies with.
+        """
+        import numpy as np
+        dt = np.asarray(dt, float)
+        keys, inverse = np.unique(np.round(dt * 1e5).astype(int), return_inverse=True)
+        phis, gams = zip(*(self._model(k * 1e-5 if k > 0 else float(dt.flat[0])) for k in keys))
+        Phi = np.moveaxis(np.asarray(phis, float), 0, -1)[:, :, inverse.ravel()]
+        Gam = np.moveaxis(np.asarray(gams, float), 0, -1)[:, :, inverse.ravel()]
+        return Phi, Gam
+
+    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
+              motor_velocity: float = 0.0) -> None:
+        """Start at the measured angles (rad) and velocities (rad/s, default at rest), zero disturbance."""
+        self._z = [link_angle, link_velocity, motor_angle, motor_velocity, 0.0]
+
+    def propagate(self, z, u, Phi, Gam, xp=SCALAR) -> list:
+        """The observer model over one period: ``z+ = Phi z + Gam (u, -mgl sin z1)``.
+
+        ``z`` is the five components (x1, x2, x3, x4, d) and ``u`` the applied voltage (V):
+        floats, or arrays over trials; ``Phi, Gam`` from :meth:`_model` (floats) or
+        :meth:`models` (arrays over trials). Returns the new five components.
+        """
+        grav = -self.plant.mgl * xp.sin(z[0])
+        return [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
+                + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+
+    def correct(self, zp, y1, y3, xp=SCALAR) -> list:
+        """Correct the predicted components ``zp`` with the measured angles (rad) by the Kalman gain.
+
+        Innovations within the dead zone (a fraction of a count) are quantisation, not
+        information, and are dropped; floats or arrays over trials.
+        """
+        e1, e3 = y1 - zp[0], y3 - zp[2]
+        dz1, dz3 = self._dz
+        if dz1:
+            e1 = e1 - xp.clip(e1, -dz1, dz1)
+        if dz3:
+            e3 = e3 - xp.clip(e3, -dz3, dz3)
+        L = self._L_rows
+        return [zp[i] + L[i][0] * e1 + L[i][1] * e3 for i in range(5)]
 
     def predict(self, u: float, dt: float) -> tuple:
         """Propagate the estimate over ``dt`` s with ``u`` V applied, without a measurement.
@@ -180,24 +232,13 @@ class KalmanObserver:
         Returns the predicted ``(x1, x2, x3, x4)`` (rad, rad/s).
         """
         Phi, Gam = self._model(dt)
-        z = self._z
-        grav = -self.plant.mgl * math.sin(z[0])
-        self._z = z = [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
-                       + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+        self._z = z = self.propagate(self._z, u, Phi, Gam)
         return (z[0], z[1], z[2], z[3])
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Predict over ``dt`` with the applied ``u`` (V), correct with the angles (rad)."""
-        self.predict(u, dt)
-        zp = self._z
-        e1, e3 = y1 - zp[0], y3 - zp[2]
-        dz1, dz3 = self._dz
-        if dz1:
-            e1 = e1 - dz1 if e1 > dz1 else e1 + dz1 if e1 < -dz1 else 0.0
-        if dz3:
-            e3 = e3 - dz3 if e3 > dz3 else e3 + dz3 if e3 < -dz3 else 0.0
-        L = self._L_rows
-        self._z = z = [zp[i] + L[i][0] * e1 + L[i][1] * e3 for i in range(5)]
+        Phi, Gam = self._model(dt)
+        self._z = z = self.correct(self.propagate(self._z, u, Phi, Gam), y1, y3)
         return (z[0], z[1], z[2], z[3])
 
 
@@ -207,8 +248,9 @@ class ExactState:
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
         self.state = (0.0, 0.0, 0.0, 0.0)
 
-    def reset(self, y1: float, y3: float) -> None:
-        self.state = (y1, 0.0, y3, 0.0)
+    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
+              motor_velocity: float = 0.0) -> None:
+        self.state = (link_angle, link_velocity, motor_angle, motor_velocity)
 
     def update_exact(self, state: Sequence[float]) -> tuple:
         self.state = tuple(state)

@@ -14,6 +14,10 @@ voltage of the motor equilibrium ``N u = k (x3 - x1)`` (V). A PD on the
 link angle itself, through the elastic joint, is unstable at useful gains.
 The integral is frozen while u saturates in its own direction and bounded
 by ``integral_limit`` (rad*s).
+
+Written once against an array namespace (:mod:`fjm_description.xp`):
+:meth:`PidController.voltage` runs on floats for the live tick and on arrays
+over trials in :mod:`fjm_controller.batch`.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import math
 from typing import Sequence
 
 from fjm_description.config import PidConfig, PlantConfig
+from fjm_description.xp import SCALAR
 
 from .synergetic import LawOutput
 
@@ -47,18 +52,30 @@ class PidController:
         vals = (*x, ref[0], ref[1], dt)
         if not all(math.isfinite(v) for v in vals):
             return LawOutput(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 'nan_measurement')
+        u, u_unsat, self.integral = self.voltage(x, ref, dt, self.integral)
+        return LawOutput(u, u_unsat, abs(u_unsat) > self.plant.u_max, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def voltage(self, x, ref, dt, integral, xp=SCALAR) -> tuple:
+        """The law of the module docstring for floats or arrays over trials, without side effects.
+
+        The one implementation: :meth:`update` calls it with floats, :mod:`fjm_controller.batch`
+        with arrays. ``integral`` is the error integral before the tick (rad*s).
+
+        Returns
+        -------
+        u (V, clamped), u_unsat (V), the integral after the tick (rad*s)
+        """
         p, g = self.plant, self.gains
         r = ref[0]
-        gravity = p.mgl * math.sin(r)
+        gravity = p.mgl * xp.sin(r)
         e = r - x[0]
         q_d = r + gravity / p.k
         u_unsat = (gravity / p.N + g.kp * (q_d - x[2]) + g.kd * (ref[1] - x[3])
-                   + g.kl * (ref[1] - x[1]) + g.ki * self.integral)
+                   + g.kl * (ref[1] - x[1]) + g.ki * integral)
         umax = p.u_max
-        saturated = abs(u_unsat) > umax
-        u = umax if u_unsat > umax else -umax if u_unsat < -umax else u_unsat
-        if not ((u_unsat > umax and e > 0) or (u_unsat < -umax and e < 0)):
-            lim = g.integral_limit
-            i = self.integral + e * dt
-            self.integral = lim if i > lim else -lim if i < -lim else i
-        return LawOutput(u, u_unsat, saturated, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        u = xp.clip(u_unsat, -umax, umax)
+        # conditional integration: frozen while u saturates in the direction the error pushes it
+        hold = ((u_unsat > umax) & (e > 0.0)) | ((u_unsat < -umax) & (e < 0.0))
+        lim = g.integral_limit
+        integral = xp.where(hold, integral, xp.clip(integral + e * dt, -lim, lim))
+        return u, u_unsat, integral

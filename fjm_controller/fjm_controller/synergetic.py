@@ -29,6 +29,11 @@ docs/paper-departures.md):
 4. The sums in (12), (17), (21) include the reference: phi2 depends on
    x_sp and x_sp', so phi1 needs x_sp'' and u needs x_sp''' (and x_sp''''
    with the tracking manifold).
+
+The equations are written once, against an array namespace
+(:mod:`fjm_description.xp`): :meth:`SynergeticLaw.update` (the live tick)
+runs :meth:`SynergeticLaw.voltage` on floats, :mod:`fjm_controller.batch`
+runs the same method on arrays over trials.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import math
 from typing import NamedTuple, Sequence
 
 from fjm_description.config import PlantConfig, SynergeticConfig
+from fjm_description.xp import SCALAR
 
 
 class LawOutput(NamedTuple):
@@ -97,7 +103,7 @@ class SynergeticLaw:
         """Forget the disturbance estimate (d_hat = 0)."""
         self.d_hat = 0.0
 
-    def virtual_controls(self, x: Sequence[float], ref: Sequence[float]) -> tuple:
+    def virtual_controls(self, x: Sequence[float], ref: Sequence[float], xp=SCALAR) -> tuple:
         """Manifolds and virtual controls: ``(psi1, psi2, psi3, phi1, phi2, phi1_dot)``.
 
         Implements eqs. (16), (18), (17), (9) and the total derivative of
@@ -110,8 +116,9 @@ class SynergeticLaw:
 
         Parameters
         ----------
-        x : (x1, x2, x3, x4): rad, rad/s, rad, rad/s
+        x : (x1, x2, x3, x4): rad, rad/s, rad, rad/s (floats, or arrays over trials)
         ref : (x_sp, x_sp', x_sp'', x_sp''', x_sp''''): rad, rad/s, ... rad/s^4
+        xp : array namespace of ``x`` and ``ref`` (:mod:`fjm_description.xp`)
 
         Returns
         -------
@@ -122,7 +129,7 @@ class SynergeticLaw:
         g = self.gains
         K, iT2, iT3, s = g.K, 1.0 / g.T2, 1.0 / g.T3, self._sigma
         a, b = self._a, self._b
-        sin1, cos1 = math.sin(x1), math.cos(x1)
+        sin1, cos1 = xp.sin(x1), xp.cos(x1)
         # link acceleration and its derivative along the model, eq. (7)
         f2 = a * (x3 - x1) - b * sin1
         f2d = a * (x4 - x2) - b * cos1 * x2
@@ -170,29 +177,49 @@ class SynergeticLaw:
             if len(vals) != 10 or not all(math.isfinite(v) for v in vals):
                 return self._fault('nan_measurement' if not all(map(math.isfinite, x)) else
                                    'nan_reference' if not all(map(math.isfinite, ref)) else 'bad_dt')
-            psi1, psi2, psi3, phi1, phi2, phi1d = self.virtual_controls(x, ref)
+            u, u_unsat, psi1, psi2, psi3, phi1, phi2, d_hat = self.voltage(
+                x, ref, dt if dt > 0.0 else 0.0, self.d_hat)
         except (TypeError, ValueError, OverflowError):
             return self._fault('nan_measurement')
+        if not math.isfinite(u_unsat):
+            return self._fault('nan_output')
+        self.d_hat = d_hat
+        return LawOutput(u, u_unsat, abs(u_unsat) > self.plant.u_max, psi1, psi2, psi3, phi1, phi2, d_hat)
+
+    def voltage(self, x, ref, dt, d_hat, xp=SCALAR) -> tuple:
+        """Eqs. (10), (21) and the adaptation for floats or arrays over trials, without side effects.
+
+        The one implementation of the law: :meth:`update` calls it with floats, the batch
+        (:mod:`fjm_controller.batch`) with arrays (``d_hat`` and ``dt`` may be arrays over trials).
+
+        Parameters
+        ----------
+        x : (x1, x2, x3, x4): rad, rad/s, rad, rad/s
+        ref : (x_sp and its four derivatives), rad ... rad/s^4
+        dt : s of adaptation (>= 0)
+        d_hat : N*m, the estimate before this tick
+        xp : array namespace (:mod:`fjm_description.xp`)
+
+        Returns
+        -------
+        u (V, clamped), u_unsat (V), psi1, psi2, psi3, phi1, phi2, d_hat after the tick (N*m)
+        """
+        psi1, psi2, psi3, phi1, phi2, phi1d = self.virtual_controls(x, ref, xp)
         p, g = self.plant, self.gains
         x1, _, x3, _ = x
         # eq. (10): finite-time reaching law of psi1
-        reach = g.c1 * math.copysign(abs(psi1) ** (2.0 * g.beta - 1.0), psi1) + g.k1 * psi1
+        reach = g.c1 * xp.copysign(abs(psi1) ** (2.0 * g.beta - 1.0), psi1) + g.k1 * psi1
         # eq. (21) (eq. (12) when d_hat = 0)
-        u_unsat = (p.J * (phi1d - reach) - p.k * (x1 - x3) - self.d_hat) / p.N
-        if not math.isfinite(u_unsat):
-            return self._fault('nan_output')
+        u_unsat = (p.J * (phi1d - reach) - p.k * (x1 - x3) - d_hat) / p.N
         umax = p.u_max
-        saturated = abs(u_unsat) > umax
-        u = umax if u_unsat > umax else -umax if u_unsat < -umax else u_unsat
+        u = xp.clip(u_unsat, -umax, umax)
         # adaptation (derived from eq. (23)); conditional integration: no wind-up
         # while the voltage saturates in the direction the update would push it
-        if self._rate and dt > 0.0:
+        if self._rate:
             dd = self._rate * psi1 * dt
-            if not ((u_unsat > umax and dd < 0.0) or (u_unsat < -umax and dd > 0.0)):
-                d = self.d_hat + dd
-                dm = g.d_max
-                self.d_hat = dm if d > dm else -dm if d < -dm else d
-        return LawOutput(u, u_unsat, saturated, psi1, psi2, psi3, phi1, phi2, self.d_hat)
+            hold = ((u_unsat > umax) & (dd < 0.0)) | ((u_unsat < -umax) & (dd > 0.0))
+            d_hat = xp.where(hold, d_hat, xp.clip(d_hat + dd, -g.d_max, g.d_max))
+        return u, u_unsat, psi1, psi2, psi3, phi1, phi2, d_hat
 
     def _fault(self, why: str) -> LawOutput:
         return LawOutput(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, self.d_hat, why)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from fjm_description.config import EncoderConfig
+from fjm_description.xp import SCALAR
 
 
 class Encoder:
@@ -45,17 +46,17 @@ class Encoder:
         """Encoder of a ``link_encoder``/``motor_encoder`` section of plant.yaml."""
         return cls(cfg.counts_per_rev, cfg.direction, cfg.offset, phase)
 
-    def counts(self, angle: float) -> int:
-        """What the counter reads at the true joint ``angle`` (rad)."""
-        return math.floor(self.direction * (angle - self.offset) / self.resolution + self.phase)
+    def counts(self, angle: float, xp=SCALAR) -> int:
+        """What the counter reads at the true joint ``angle`` (rad; an array over trials with ``xp=NUMPY``)."""
+        return xp.floor(self.direction * (angle - self.offset) / self.resolution + self.phase)
 
     def angle(self, counts: int) -> float:
         """Joint angle (rad) of a counter reading: the value the sim and the bridge publish."""
         return self.direction * counts * self.resolution + self.offset
 
-    def measure(self, angle: float) -> float:
-        """Quantised measurement of ``angle`` (rad): ``angle(counts(angle))``."""
-        return self.angle(self.counts(angle))
+    def measure(self, angle: float, xp=SCALAR) -> float:
+        """Quantised measurement of ``angle`` (rad): ``angle(counts(angle))`` (floats, or arrays with ``xp=NUMPY``)."""
+        return self.angle(self.counts(angle, xp))
 
 
 class DifferenceVelocity:

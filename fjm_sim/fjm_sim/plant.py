@@ -4,14 +4,21 @@ State ``x = (x1, x2, x3, x4) = (q1, q1', q2, q2')``: link angle (rad), link
 velocity (rad/s), motor-side angle at the gear output (rad), its velocity
 (rad/s). Input: motor voltage ``u`` (V), torque ``tau = N u`` (N*m), plus the
 input disturbance ``d`` (N*m) and an optional motor friction torque.
+
+Each equation is written once against an array namespace ``xp``
+(:mod:`fjm_description.xp`): :func:`dynamics` and :class:`Plant` pass plain
+floats, :mod:`fjm_controller.batch` passes NumPy arrays over trials (and
+per-trial parameters, e.g. a :class:`PlantArrays`) to the same
+:func:`derivatives`, :func:`friction_torque` and :func:`rk4_step`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 from fjm_description.config import PlantConfig
+from fjm_description.xp import SCALAR
 
 State = tuple  # (x1, x2, x3, x4)
 
@@ -45,12 +52,51 @@ def dynamics(x: Sequence[float], u: float, d: float, p: PlantConfig, tau_frictio
     -------
     tuple of the four state derivatives (rad/s, rad/s^2, rad/s, rad/s^2)
     """
+    return derivatives(SCALAR, x, u, d, p, tau_friction)
+
+
+def derivatives(xp, x: Sequence, u, d, p, tau_friction=0.0, play=None) -> State:
+    """Eq. (7) (motor line with J, see :func:`dynamics`) for floats or arrays over trials.
+
+    Parameters
+    ----------
+    xp : array namespace (:data:`fjm_description.xp.SCALAR` or ``NUMPY``)
+    x : (x1, x2, x3, x4), rad, rad/s, rad, rad/s: floats or arrays of one shape
+    u : V; d : N*m; tau_friction : N*m (floats or arrays)
+    p : anything with ``k, mgl, I, J, N`` (a :class:`PlantConfig`, or a :class:`PlantArrays`
+        of per-trial values)
+    play : None, or half the gear backlash, rad (float or array): the spring transmits
+        ``k * (x1 - x3)`` minus a dead band of ``+-play`` (not in the paper, for robustness
+        trials; None is the paper's backlash-free gear)
+
+    Returns
+    -------
+    tuple of the four state derivatives (rad/s, rad/s^2, rad/s, rad/s^2)
+    """
     x1, x2, x3, x4 = x
-    spring = p.k * (x1 - x3)
+    deflection = x1 - x3
+    if play is not None:
+        deflection = deflection - xp.clip(deflection, -play, play)
+    spring = p.k * deflection
     return (x2,
-            (-spring - p.mgl * math.sin(x1)) / p.I,
+            (-spring - p.mgl * xp.sin(x1)) / p.I,
             x4,
             (spring + p.N * u + d - tau_friction) / p.J)
+
+
+class PlantArrays(NamedTuple):
+    """Per-trial plant parameters for :func:`derivatives` (arrays over trials, SI units as PlantConfig)."""
+
+    k: Any      # N*m/rad
+    mgl: Any    # N*m
+    I: Any      # kg*m^2
+    J: Any      # kg*m^2
+    N: Any      # N*m/V
+
+
+def friction_torque(xp, x4, coulomb, viscous, v_eps):
+    """Motor friction ``coulomb tanh(x4/v_eps) + viscous x4`` (N*m) for floats or arrays (see :class:`Friction`)."""
+    return coulomb * xp.tanh(x4 / v_eps) + viscous * x4
 
 
 def energy(x: Sequence[float], p: PlantConfig) -> float:
@@ -62,13 +108,26 @@ def energy(x: Sequence[float], p: PlantConfig) -> float:
 
 def rk4_step(f: Callable[[float, Sequence[float]], Sequence[float]], t: float,
              x: Sequence[float], h: float) -> State:
-    """One classical Runge-Kutta step of ``x' = f(t, x)`` over ``h`` seconds."""
+    """One classical Runge-Kutta step of ``x' = f(t, x)`` over ``h`` seconds.
+
+    Works component by component, so ``x`` may hold floats or arrays over trials (and ``h``
+    an array of per-trial steps); the batch runs use it as it is.
+    """
     k1 = f(t, x)
     k2 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k1)])
     k3 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k2)])
     k4 = f(t + h, [xi + h * ki for xi, ki in zip(x, k3)])
     return tuple(xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + e)
                  for xi, a, b, c, e in zip(x, k1, k2, k3, k4))
+
+
+def integrate(f: Callable, t, x: Sequence, dt, substeps: int) -> State:
+    """``substeps`` RK4 steps of ``x' = f(t, x)`` over ``dt`` s (floats, or arrays over trials)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        x = rk4_step(f, t, x, h)
+        t = t + h
+    return x
 
 
 class Friction:
@@ -87,7 +146,7 @@ class Friction:
 
     def torque(self, x4: float) -> float:
         """Friction torque opposing the motor velocity ``x4`` (rad/s), N*m."""
-        return self.coulomb * math.tanh(x4 / self.v_eps) + self.viscous * x4
+        return friction_torque(SCALAR, x4, self.coulomb, self.viscous, self.v_eps)
 
 
 class Plant:
@@ -134,10 +193,6 @@ class Plant:
         has no limit. Integration: ``substeps`` RK4 steps of ``dt / substeps``.
         """
         self._u = self.applied_voltage = clamp(float(u), self.p.u_max)
-        h = dt / self.substeps
-        x, t = self.x, self.t
-        for _ in range(self.substeps):
-            x = rk4_step(self._rhs, t, x, h)
-            t += h
+        x = integrate(self._rhs, self.t, self.x, dt, self.substeps)
         self.x, self.t = x, self.t + dt
         return x
