@@ -182,18 +182,29 @@ class KalmanObserver:
         return self._z[4]
 
     def models(self, dt) -> tuple:
-        """``(Phi, Gam)`` of :meth:`_model` for an array of per-trial periods (s).
+        """``(Phi, Gam)`` of :meth:`_model` for an array of per-trial periods (s), each > 10 us.
 
         Returns arrays of shape (5, 5, n) and (5, 2, n), so that ``Phi[i][j]`` is the
-        array over trials that :meth:`propagate` multiplies with.
+        array over trials that :meth:`propagate` multiplies with. The matrices of each 10 us
+        bucket are computed once into a table that grows with the range of periods seen.
         """
         import numpy as np
-        dt = np.asarray(dt, float)
-        keys, inverse = np.unique(np.round(dt * 1e5).astype(int), return_inverse=True)
-        phis, gams = zip(*(self._model(k * 1e-5 if k > 0 else float(dt.flat[0])) for k in keys))
-        Phi = np.moveaxis(np.asarray(phis, float), 0, -1)[:, :, inverse.ravel()]
-        Gam = np.moveaxis(np.asarray(gams, float), 0, -1)[:, :, inverse.ravel()]
-        return Phi, Gam
+        keys = np.rint(np.asarray(dt, float) * 1e5).astype(np.int64)
+        lo, hi = int(keys.min()), int(keys.max())
+        if lo < 1:
+            raise ValueError(f'KalmanObserver.models: a period of {keys.min() * 1e-5} s is below 10 us')
+        tab = getattr(self, '_table', None)
+        if tab is None or lo < tab[0] or hi > tab[1]:
+            known = self.__dict__.setdefault('_table_models', {})
+            lo, hi = (lo, hi) if tab is None else (min(lo, tab[0]), max(hi, tab[1]))
+            for key in range(lo, hi + 1):
+                if key not in known:
+                    known[key] = self._discretise(key * 1e-5)
+            mats = [known[key] for key in range(lo, hi + 1)]
+            tab = self._table = (lo, hi, np.array([m[0] for m in mats]), np.array([m[1] for m in mats]))
+        idx = keys - tab[0]
+        return (np.ascontiguousarray(np.moveaxis(tab[2][idx], 0, -1)),
+                np.ascontiguousarray(np.moveaxis(tab[3][idx], 0, -1)))
 
     def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
               motor_velocity: float = 0.0) -> None:
