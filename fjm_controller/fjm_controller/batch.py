@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Optional, Sequence
 
@@ -65,7 +64,7 @@ SUBSTEPS = 10
 # --- controllers -------------------------------------------------------------------------
 
 def _law_of(loop) -> Any:
-    """The law object the ControlLoop runs for its controller (it has ``voltage(x, ref, dt, state, xp)``)."""
+    """Return the law object the ControlLoop runs for its controller (it has ``voltage(x, ref, dt, state, xp)``)."""
     own = getattr(loop, loop.controller.replace('-', '_'), None)   # e.g. loop.lqr, loop.pid
     if own is not None and hasattr(own, 'voltage'):
         return own
@@ -98,7 +97,7 @@ def register_controller(name: str, factory: Optional[Callable] = None, **gain_ch
 
 
 def available_controllers() -> list[str]:
-    """The registered controllers, plus the ControlLoop ones whose law can run on arrays (e.g. 'lqr')."""
+    """List the registered controllers, plus the ControlLoop ones whose law can run on arrays (e.g. 'lqr')."""
     from . import loop as _loop
     for name in getattr(_loop, 'CONTROLLERS', ()):
         if name not in CONTROLLERS:
@@ -161,7 +160,7 @@ class Trials:
                                (self.n,)).copy()
 
     def subset(self, idx) -> 'Trials':
-        """The trials at ``idx`` (an index array or slice)."""
+        """Return the trials at ``idx`` (an index array or slice)."""
         out = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -198,7 +197,7 @@ class BatchResult:
 # --- the run -----------------------------------------------------------------------------
 
 def shaped_references(loop, trajectory, ticks: int, dt: float, starts: Sequence[float]) -> np.ndarray:
-    """The loop's reference for each start angle: array (len(starts), ticks + 1, 5).
+    """Compute the loop's reference for each start angle: array (len(starts), ticks + 1, 5).
 
     Runs a copy of the loop's scalar shaper exactly as :meth:`ControlLoop.step` does (the raw
     sample at ``k dt``, the loop's clock summed from the periods), from each start.

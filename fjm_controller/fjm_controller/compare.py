@@ -42,7 +42,7 @@ SWEEP_ERRORS = tuple(np.round(np.linspace(-0.2, 0.2, 9), 3))
 
 
 def shaper_modes() -> list[str]:
-    """'fixed', plus 'min-time' when the configuration has a ``shaper.mode`` parameter."""
+    """List the shaper modes: 'fixed', plus 'min-time' when the configuration has ``shaper.mode``."""
     return ['fixed', 'min-time'] if 'shaper.mode' in default_parameters() else ['fixed']
 
 
@@ -187,7 +187,7 @@ def plot_robustness(curves: Mapping[str, Mapping], errors: Sequence[float], path
 
 
 def plot_cost(results: Mapping[str, Mapping], path: Path) -> Path:
-    """The cost of robustness: median TV of u (5-95 % bar) against the share of trials that settle."""
+    """Plot the cost of robustness: median TV of u (5-95 % bar) against the share of trials that settle."""
     fig, ax = _figure(1, 1, (6.5, 4.5))
     a = ax[0, 0]
     for name, r in results.items():
@@ -237,7 +237,7 @@ def write_report(out: Path, runs, mc: Mapping, curves: Mapping, errors, options:
             cells.append(f'{100 * ok.min():+.0f} … {100 * ok.max():+.0f} %' if ok.size == len(errors)
                          else f'{ok.size}/{len(errors)} errors' if ok.size else 'none')
         rob_lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
-    md = [f'# fjm-compare: controllers side by side on case 1',
+    md = ['# fjm-compare: controllers side by side on case 1',
           '',
           f'Written by `{cmd}` in {options.get("wall_s", 0):.0f} s. Case 1: 0 → π/2 at 0 s, → −π/2 at 5 s, '
           'd = 50 N·m, 12 V, 2.5 ms, encoders, Kalman observer.',
@@ -283,6 +283,7 @@ def write_report(out: Path, runs, mc: Mapping, curves: Mapping, errors, options:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """Command-line options of ``fjm-compare``."""
     p = argparse.ArgumentParser(prog='fjm-compare', description='Controllers side by side on case 1: Table 1 per '
                                 'controller and shaper mode, Monte Carlo robustness, robustness curves, the cost '
                                 'of robustness; one markdown page with PNG figures.')

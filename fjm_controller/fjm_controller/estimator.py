@@ -212,7 +212,7 @@ class KalmanObserver:
         self._z = [link_angle, link_velocity, motor_angle, motor_velocity, 0.0]
 
     def propagate(self, z, u, Phi, Gam, xp=SCALAR) -> list:
-        """The observer model over one period: ``z+ = Phi z + Gam (u, -mgl sin z1)``.
+        """Propagate the observer model over one period: ``z+ = Phi z + Gam (u, -mgl sin z1)``.
 
         ``z`` is the five components (x1, x2, x3, x4, d) and ``u`` the applied voltage (V):
         floats, or arrays over trials; ``Phi, Gam`` from :meth:`_model` (floats) or

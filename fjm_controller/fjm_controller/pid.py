@@ -56,7 +56,7 @@ class PidController:
         return LawOutput(u, u_unsat, abs(u_unsat) > self.plant.u_max, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def voltage(self, x, ref, dt, integral, xp=SCALAR) -> tuple:
-        """The law of the module docstring for floats or arrays over trials, without side effects.
+        """Evaluate the law of the module docstring for floats or arrays over trials, without side effects.
 
         The one implementation: :meth:`update` calls it with floats, :mod:`fjm_controller.batch`
         with arrays. ``integral`` is the error integral before the tick (rad*s).

@@ -47,7 +47,7 @@ class Encoder:
         return cls(cfg.counts_per_rev, cfg.direction, cfg.offset, phase)
 
     def counts(self, angle: float, xp=SCALAR) -> int:
-        """What the counter reads at the true joint ``angle`` (rad; an array over trials with ``xp=NUMPY``)."""
+        """Return what the counter reads at the true joint ``angle`` (rad; an array over trials with ``xp=NUMPY``)."""
         return xp.floor(self.direction * (angle - self.offset) / self.resolution + self.phase)
 
     def angle(self, counts: int) -> float:
