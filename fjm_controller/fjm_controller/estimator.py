@@ -16,7 +16,7 @@ paper's case 1 and explains the default:
   order sliding modes) on each angle; model-free.
 * :class:`FiniteDifference`: backward differences; the baseline.
 
-Interface: ``reset(link_angle, motor_angle, link_velocity=0.0, motor_velocity=0.0)``;
+Interface: ``reset(y1, y3, v1=0.0, v3=0.0)`` (measured angles, rad, and velocities, rad/s);
 ``update(y1, y3, u, dt) -> (x1, x2, x3, x4)`` where ``y1, y3`` are the angles
 measured now (rad), ``u`` the voltage applied since the previous update (V)
 and ``dt`` the time since then (s).
@@ -45,12 +45,13 @@ class FiniteDifference:
     """Backward differences of the measured angles: ``x2 = (y1[n] - y1[n-1]) / dt``."""
 
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
+        self.period = period
         self.reset(0.0, 0.0)
 
-    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
-              motor_velocity: float = 0.0) -> None:
-        """Start at the measured angles (rad); the velocities come from the next difference."""
-        self._y1, self._y3 = link_angle, motor_angle
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest)."""
+        # the previous sample that the first difference sees: where the motion was a period ago
+        self._y1, self._y3 = y1 - v1 * self.period, y3 - v3 * self.period
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Angles as measured, velocities by backward difference (rad, rad/s)."""
@@ -75,10 +76,9 @@ class LevantDifferentiator:
         self.lipschitz = lipschitz
         self.reset(0.0, 0.0)
 
-    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
-              motor_velocity: float = 0.0) -> None:
-        """Start at the measured angles (rad) and velocities (rad/s, default at rest)."""
-        self._z = [[link_angle, link_velocity, 0.0], [motor_angle, motor_velocity, 0.0]]
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest)."""
+        self._z = [[y1, v1, 0.0], [y3, v3, 0.0]]
 
     @staticmethod
     def _step(z: list, y: float, L: float, dt: float) -> None:
@@ -206,10 +206,12 @@ class KalmanObserver:
         return (np.ascontiguousarray(np.moveaxis(tab[2][idx], 0, -1)),
                 np.ascontiguousarray(np.moveaxis(tab[3][idx], 0, -1)))
 
-    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
-              motor_velocity: float = 0.0) -> None:
-        """Start at the measured angles (rad) and velocities (rad/s, default at rest), zero disturbance."""
-        self._z = [link_angle, link_velocity, motor_angle, motor_velocity, 0.0]
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0, disturbance: float = 0.0) -> None:
+        """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest).
+
+        ``disturbance``: the observer's initial estimate of d, N*m (0: none yet).
+        """
+        self._z = [y1, v1, y3, v3, disturbance]
 
     def propagate(self, z, u, Phi, Gam, xp=SCALAR) -> list:
         """Propagate the observer model over one period: ``z+ = Phi z + Gam (u, -mgl sin z1)``.
@@ -259,9 +261,8 @@ class ExactState:
     def __init__(self, plant: PlantConfig | None = None, period: float = 0.0025):
         self.state = (0.0, 0.0, 0.0, 0.0)
 
-    def reset(self, link_angle: float, motor_angle: float, link_velocity: float = 0.0,
-              motor_velocity: float = 0.0) -> None:
-        self.state = (link_angle, link_velocity, motor_angle, motor_velocity)
+    def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0) -> None:
+        self.state = (y1, v1, y3, v3)
 
     def update_exact(self, state: Sequence[float]) -> tuple:
         self.state = tuple(state)
