@@ -38,7 +38,7 @@ class _PlantWithBacklash(Plant):
 
     def _rhs(self, t, x):
         fr = self.friction.torque(x[3]) if self.friction is not None else 0.0
-        return derivatives(SCALAR, x, self._u, self.disturbance_at(t), self.p, fr, self.play)
+        return derivatives(SCALAR, x, self._u, self.disturbance_applied(t), self.p, fr, self.play)
 
 
 def _scalar_perturbed(controller, believed, gains, pid, true, friction, play, offsets, d, delay, duration):

@@ -34,8 +34,10 @@ Scope (what the batch does not replicate, on purpose):
 * A time-varying disturbance is held over each control period (a sample-and-hold of d(t)
   at the tick); the scalar :class:`fjm_sim.plant.Plant` evaluates d at each RK4 stage. Equal
   for a constant d.
-* Only the Kalman observer ('kalman', the default) and faults are not vectorised: a trial
-  that diverges turns NaN and is counted as not settled.
+* Only the Kalman observer ('kalman', the default) is vectorised. Faults, the joint limits of
+  the loop and the plant's end stops are not: a trial that diverges turns NaN (or runs past
+  the stops) and is counted as not settled. As in :class:`fjm_sim.plant.Plant`, d acts only
+  while the drive outputs a voltage.
 
 Sweeps larger than one process run their chunks on dask.distributed (:func:`run_distributed`):
 a ``LocalCluster`` by default, ``scheduler='tcp://host:8786'`` for a real cluster.
@@ -321,6 +323,8 @@ def simulate(controller: str, trials: Trials, *, scenario: str | Any = 'paper-st
             else:
                 t_next = (k + 1) * T
             d = d0 + d_amp * xp.sin(d_om * t_k + d_ph) if varying_d else d0
+            # as fjm_sim.plant.Plant (drive_gates_disturbance): no d while the drive outputs 0 V
+            d = xp.where(ua == 0.0, 0.0, d)
 
             def rhs(_t, s, ua=ua, d=d):
                 tau = friction_torque(xp, s[3], coulomb, viscous, trials.v_eps) if has_friction else 0.0
