@@ -16,9 +16,17 @@ paper's case 1 and explains the default:
   order sliding modes) on each angle; model-free.
 * :class:`FiniteDifference`: backward differences; the baseline.
 
-Interface: ``reset(y1, y3)``; ``update(y1, y3, u, dt) -> (x1, x2, x3, x4)``
-where ``y1, y3`` are the angles measured now (rad), ``u`` the voltage applied
-since the previous update (V) and ``dt`` the time since then (s).
+Interface: ``reset(y1, y3, v1=0.0, v3=0.0)`` (measured angles, rad, and velocities, rad/s);
+``update(y1, y3, u, dt) -> (x1, x2, x3, x4)`` where ``y1, y3`` are the angles
+measured now (rad), ``u`` the voltage applied since the previous update (V)
+and ``dt`` the time since then (s).
+
+The Kalman observer's equations are written once, against an array namespace
+(:mod:`fjm_description.xp`): :meth:`KalmanObserver.propagate` and
+:meth:`KalmanObserver.correct` take the state as five components, floats for
+the live tick, arrays over trials for :mod:`fjm_controller.batch` (and the
+matrices broadcast over trials: floats, or arrays from
+:meth:`KalmanObserver.models` when each trial has its own period).
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from fjm_description.config import ObserverConfig, PlantConfig
+from fjm_description.xp import SCALAR
 
 
 class FiniteDifference:
@@ -172,6 +181,31 @@ class KalmanObserver:
         """The observer's own estimate of the input disturbance, N*m (not the law's d_hat)."""
         return self._z[4]
 
+    def models(self, dt) -> tuple:
+        """``(Phi, Gam)`` of :meth:`_model` for an array of per-trial periods (s), each > 10 us.
+
+        Returns arrays of shape (5, 5, n) and (5, 2, n), so that ``Phi[i][j]`` is the
+        array over trials that :meth:`propagate` multiplies with. The matrices of each 10 us
+        bucket are computed once into a table that grows with the range of periods seen.
+        """
+        import numpy as np
+        keys = np.rint(np.asarray(dt, float) * 1e5).astype(np.int64)
+        lo, hi = int(keys.min()), int(keys.max())
+        if lo < 1:
+            raise ValueError(f'KalmanObserver.models: a period of {keys.min() * 1e-5} s is below 10 us')
+        tab = getattr(self, '_table', None)
+        if tab is None or lo < tab[0] or hi > tab[1]:
+            known = self.__dict__.setdefault('_table_models', {})
+            lo, hi = (lo, hi) if tab is None else (min(lo, tab[0]), max(hi, tab[1]))
+            for key in range(lo, hi + 1):
+                if key not in known:
+                    known[key] = self._discretise(key * 1e-5)
+            mats = [known[key] for key in range(lo, hi + 1)]
+            tab = self._table = (lo, hi, np.array([m[0] for m in mats]), np.array([m[1] for m in mats]))
+        idx = keys - tab[0]
+        return (np.ascontiguousarray(np.moveaxis(tab[2][idx], 0, -1)),
+                np.ascontiguousarray(np.moveaxis(tab[3][idx], 0, -1)))
+
     def reset(self, y1: float, y3: float, v1: float = 0.0, v3: float = 0.0, disturbance: float = 0.0) -> None:
         """Start at the measured angles (rad) moving at ``v1``, ``v3`` (rad/s; default at rest).
 
@@ -179,30 +213,45 @@ class KalmanObserver:
         """
         self._z = [y1, v1, y3, v3, disturbance]
 
+    def propagate(self, z, u, Phi, Gam, xp=SCALAR) -> list:
+        """Propagate the observer model over one period: ``z+ = Phi z + Gam (u, -mgl sin z1)``.
+
+        ``z`` is the five components (x1, x2, x3, x4, d) and ``u`` the applied voltage (V):
+        floats, or arrays over trials; ``Phi, Gam`` from :meth:`_model` (floats) or
+        :meth:`models` (arrays over trials). Returns the new five components.
+        """
+        grav = -self.plant.mgl * xp.sin(z[0])
+        return [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
+                + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+
+    def correct(self, zp, y1, y3, xp=SCALAR) -> list:
+        """Correct the predicted components ``zp`` with the measured angles (rad) by the Kalman gain.
+
+        Innovations within the dead zone (a fraction of a count) are quantisation, not
+        information, and are dropped; floats or arrays over trials.
+        """
+        e1, e3 = y1 - zp[0], y3 - zp[2]
+        dz1, dz3 = self._dz
+        if dz1:
+            e1 = e1 - xp.clip(e1, -dz1, dz1)
+        if dz3:
+            e3 = e3 - xp.clip(e3, -dz3, dz3)
+        L = self._L_rows
+        return [zp[i] + L[i][0] * e1 + L[i][1] * e3 for i in range(5)]
+
     def predict(self, u: float, dt: float) -> tuple:
         """Propagate the estimate over ``dt`` s with ``u`` V applied, without a measurement.
 
         Returns the predicted ``(x1, x2, x3, x4)`` (rad, rad/s).
         """
         Phi, Gam = self._model(dt)
-        z = self._z
-        grav = -self.plant.mgl * math.sin(z[0])
-        self._z = z = [Phi[i][0] * z[0] + Phi[i][1] * z[1] + Phi[i][2] * z[2] + Phi[i][3] * z[3]
-                       + Phi[i][4] * z[4] + Gam[i][0] * u + Gam[i][1] * grav for i in range(5)]
+        self._z = z = self.propagate(self._z, u, Phi, Gam)
         return (z[0], z[1], z[2], z[3])
 
     def update(self, y1: float, y3: float, u: float, dt: float) -> tuple:
         """Predict over ``dt`` with the applied ``u`` (V), correct with the angles (rad)."""
-        self.predict(u, dt)
-        zp = self._z
-        e1, e3 = y1 - zp[0], y3 - zp[2]
-        dz1, dz3 = self._dz
-        if dz1:
-            e1 = e1 - dz1 if e1 > dz1 else e1 + dz1 if e1 < -dz1 else 0.0
-        if dz3:
-            e3 = e3 - dz3 if e3 > dz3 else e3 + dz3 if e3 < -dz3 else 0.0
-        L = self._L_rows
-        self._z = z = [zp[i] + L[i][0] * e1 + L[i][1] * e3 for i in range(5)]
+        Phi, Gam = self._model(dt)
+        self._z = z = self.correct(self.propagate(self._z, u, Phi, Gam), y1, y3)
         return (z[0], z[1], z[2], z[3])
 
 
