@@ -67,7 +67,7 @@ def _scalar_perturbed(controller, believed, gains, pid, true, friction, play, of
 def test_a_perturbed_trial_is_the_scalar_loop_on_the_same_wrong_plant(controller):
     """Model errors, friction, backlash, encoder offsets, a one-sample delay: trial 0 of a batch equals the
     scalar run of that plant; trial 1 (another plant, another first count) runs beside it unaffected."""
-    believed, gains, pid = _configs({}, 'test')
+    believed, gains, pid, _ = _configs({}, 'test')
     link_res = believed.link_encoder.resolution
     true = dataclasses.replace(believed, m=believed.m * 1.15, k=believed.k * 0.85, J=believed.J * 1.1,
                                I=believed.I * 0.9, l=believed.l * 1.05, N=believed.N * 0.92)

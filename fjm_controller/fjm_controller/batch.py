@@ -241,7 +241,7 @@ def simulate(controller: str, trials: Trials, *, scenario: str | Any = 'paper-st
     from .experiment import _configs, load_scenario, Scenario
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if plant is None or gains is None or pid is None:
-        p0, g0, pid0 = _configs(sc.parameters, sc.source)
+        p0, g0, pid0, _ = _configs(sc.parameters, sc.source)
         plant, gains, pid = plant or p0, gains or g0, pid or pid0
     if gains.estimator != 'kalman':
         raise ValueError(f'batch: estimator.kind = {gains.estimator!r}; only kalman is vectorised')
