@@ -93,6 +93,8 @@ def test_nothing_is_published_before_the_hello_of_the_boot():
     assert [type(p.decode(f[:-1])) for f in out] == [p.HelloRequest]
     link.on_bytes(mcu.hello_frame(), 0.2)
     samples, _ = link.on_bytes(p.encode(mcu.state()), 0.2025)
+    assert samples == []                              # the first of the boot starts the velocity
+    samples, _ = link.on_bytes(p.encode(mcu.state()), 0.205)
     assert len(samples) == 1
 
 
@@ -102,7 +104,9 @@ def test_published_angles_are_the_encoder_angles_and_velocity_the_difference_est
     link, mcu = started(LinkConfig(link_encoder=lenc, motor_encoder=menc, velocity_window=4))
     samples, _ = run(link, mcu, 20, 0.0, dlink=5, dmotor=11)
     ref = DifferenceVelocity(4)
-    for s, sent in zip(samples, mcu.sent):
+    ref.update(lenc.angle(mcu.sent[0].link_counts), mcu.sent[0].t_us * 1e-6)   # the reference, not published
+    assert len(samples) == len(mcu.sent) - 1
+    for s, sent in zip(samples, mcu.sent[1:]):
         assert s.link_angle == lenc.angle(sent.link_counts)
         assert s.motor_angle == menc.angle(sent.motor_counts)
         assert s.link_velocity == pytest.approx(ref.update(s.link_angle, sent.t_us * 1e-6))
@@ -201,11 +205,11 @@ def test_an_mcu_reset_is_detected_reported_and_handled_by_policy(policy):
     assert link.stats.resets == 1
     level, msg, values = link.report(t)
     assert level == 1 and 'reset' in msg and values['resets'] == 1 and values['mcu_boot_counter'] == 2
-    step = 7 * link.cfg.link_encoder.resolution
+    step = 7 * link.cfg.link_encoder.resolution   # after[0] is the second frame of the new boot
     if policy == 'continue':  # the angle goes on from where it was
-        assert after[0].link_angle == pytest.approx(before[-1].link_angle + step)
+        assert after[0].link_angle == pytest.approx(before[-1].link_angle + 2 * step)
     else:                     # the counters' new zero
-        assert after[0].link_angle == pytest.approx(step)
+        assert after[0].link_angle == pytest.approx(2 * step)
 
 
 def test_a_reset_whose_hello_was_lost_is_found_from_the_state_frames():
@@ -218,7 +222,7 @@ def test_a_reset_whose_hello_was_lost_is_found_from_the_state_frames():
     assert decode_cmd(link.command(3.0, t + 0.021)).enable is False
     link.on_bytes(mcu.hello_frame(), t + 0.022)                      # the answer
     after, t = run(link, mcu, 3, t + 0.022)
-    assert link.stats.resets == 1 and len(after) == 3
+    assert link.stats.resets == 1 and len(after) == 2                # the first one starts the velocity
     assert after[0].link_angle > before[-1].link_angle               # carried over, not back to ~0
 
 
@@ -231,8 +235,8 @@ def test_reconnect_to_the_same_boot_keeps_the_angles():
     link.on_connect(t + 0.1)
     link.on_bytes(mcu.hello_frame(), t + 0.11)
     after, _ = run(link, mcu, 2, t + 0.11)
-    assert link.stats.reconnects == 1 and link.stats.resets == 0
-    assert after[0].link_angle == link.cfg.link_encoder.angle(mcu.sent[-2].link_counts)
+    assert link.stats.reconnects == 1 and link.stats.resets == 0 and len(after) == 1
+    assert after[0].link_angle == link.cfg.link_encoder.angle(mcu.sent[-1].link_counts)
 
 
 @pytest.mark.parametrize('kw,needle', [({'version': 2}, 'protocol'), ({'link_cpr': 2000}, 'link encoder'),

@@ -85,9 +85,36 @@ class LinkStats:
     implausible: int = 0
     late_frames: int = 0
     unannounced: int = 0        # STATE without the HELLO of its boot
+    anchor_samples: int = 0     # first STATE of an anchor (connect, reset, re-anchor): starts the velocity only
     host_watchdog_trips: int = 0
     hello_requests: int = 0
     mcu_errors: dict = field(default_factory=dict)   # ERROR report name -> latest count
+
+
+#: Range of the MCU's state period the host accepts, µs (PROTOCOL.md 5, answer 6): the top end is
+#: half of ``state_timeout``, so that one late frame does not block the commands.
+MIN_STATE_PERIOD_US = 100
+#: Longest MCU command watchdog the host accepts, ms: a slower one is no safety line.
+MAX_WATCHDOG_MS = 1000
+
+
+def hello_problems(h: p.Hello, cfg: LinkConfig) -> list:
+    """Why the timing and clamp of a HELLO make the MCU unusable (PROTOCOL.md 5, answer 6); [] if they do not."""
+    problems = []
+    top = int(cfg.state_timeout * 1e6 / 2)
+    if not MIN_STATE_PERIOD_US <= h.state_period_us <= top:
+        problems.append(f'MCU state period {h.state_period_us} us outside [{MIN_STATE_PERIOD_US}, {top}] us '
+                        f'(state_timeout = {cfg.state_timeout:g} s)')
+    if not 1 <= h.watchdog_ms <= MAX_WATCHDOG_MS:
+        problems.append(f'MCU command watchdog {h.watchdog_ms} ms outside [1, {MAX_WATCHDOG_MS}] ms')
+    if h.u_max_mv == 0:
+        problems.append('MCU output clamp 0 mV: the motor could never move')
+    return problems
+
+
+def _rescale(counts: int, mcu_cpr: int, host_cpr: int):
+    """Counts of an MCU encoder with ``mcu_cpr`` counts/rev in the host's counts (exact when they agree)."""
+    return counts if mcu_cpr == host_cpr else counts * host_cpr / mcu_cpr
 
 
 class Link:
@@ -114,7 +141,10 @@ class Link:
         self._last_hello_request = -math.inf
         self._link_base = 0                        # counts added to the raw counters ('continue')
         self._motor_base = 0
-        self._prev_boot_last: Optional[p.State] = None
+        # (link counts, motor counts, link cpr, motor cpr) of the last readable STATE of the current
+        # boot counter, accepted or refused: what 'continue' carries over at the next reset
+        self._carry: Optional[tuple] = None
+        self.mcu_warning = ''                      # a HELLO value the host accepts but reports (WARN)
         self._rx_times: deque = deque(maxlen=800)
         self._new_boot()
 
@@ -164,15 +194,15 @@ class Link:
         if changed:  # an MCU reset
             self.stats.resets += 1
             self.last_reset_at = now
-            last = self.last_state or self._prev_boot_last
-            if cfg.on_reset == 'continue' and last is not None:
-                self._link_base += last.link_counts
-                self._motor_base += last.motor_counts
+            if cfg.on_reset == 'continue' and self._carry is not None:
+                link, motor, link_cpr, motor_cpr = self._carry
+                self._link_base += _rescale(link, link_cpr, cfg.link_encoder.counts_per_rev)
+                self._motor_base += _rescale(motor, motor_cpr, cfg.motor_encoder.counts_per_rev)
             elif cfg.on_reset == 'raw':
                 self._link_base = self._motor_base = 0
+            self._carry = None
         if changed or self.hello is None:
             self._new_boot()   # a new anchor: time base, plausibility and velocity start over
-        self._prev_boot_last = None
         self.hello = h
         self.last_boot_counter = h.boot_counter
         problems = []
@@ -184,14 +214,14 @@ class Link:
         if h.motor_cpr != cfg.motor_encoder.counts_per_rev:
             problems.append(f'MCU motor encoder {h.motor_cpr} counts/rev, '
                             f'motor_encoder.counts_per_rev = {cfg.motor_encoder.counts_per_rev}')
-        if h.state_period_us == 0:
-            problems.append('MCU state period 0')
+        problems += hello_problems(h, cfg)
         self.incompatible = '; '.join(problems)
+        u_max_mv = p.volts_to_mv(min(cfg.u_max, p.WIRE_VOLTAGE_LIMIT))
+        self.mcu_warning = (f'MCU clamps at {h.u_max_mv / 1000:g} V, below plant.u_max = {cfg.u_max:g} V'
+                            if 0 < h.u_max_mv < u_max_mv else '')
 
     def _lose_anchor(self) -> None:
-        """Keep the last STATE for a possible re-base, wait for a HELLO, start over."""
-        if self.last_state is not None:
-            self._prev_boot_last = self.last_state
+        """Wait for a HELLO (``_carry`` keeps the last counts for a possible re-base), start over."""
         self.hello = None
         self._last_hello_request = -math.inf   # ask at once
         self._new_boot()
@@ -199,6 +229,10 @@ class Link:
     def _new_boot(self) -> None:
         self.last_state = None
         self._candidate: Optional[p.State] = None
+        self._new_anchor()
+
+    def _new_anchor(self) -> None:
+        """MCU time base, freshness reference and velocity start over (PROTOCOL.md 5, answers 4 and 9)."""
         self._t_base = 0.0
         self._min_offset: Optional[float] = None
         self._offset_at = 0.0
@@ -215,6 +249,8 @@ class Link:
             out.extend(self._request_hello(now))
             return None
         if self.incompatible:
+            if h.version == p.PROTOCOL_VERSION and h.link_cpr > 0 and h.motor_cpr > 0:
+                self._carry = (s.link_counts, s.motor_counts, h.link_cpr, h.motor_cpr)   # answer 5
             return None
         prev = self.last_state
         if prev is not None and not self._plausible(prev, s, h):
@@ -223,8 +259,17 @@ class Link:
                 self._candidate = s
                 self.stats.implausible += 1
                 return None
-            prev = None  # two consecutive consistent frames: re-anchor on them
+            # two consecutive consistent frames: re-anchor on them, the first one starts the velocity
+            self._new_anchor()
+            self._sample(cand, None, now)
+            prev = cand
         self._candidate = None
+        return self._sample(s, prev, now)
+
+    def _sample(self, s: p.State, prev: Optional[p.State], now: float) -> Optional[Sample]:
+        """Take ``s`` as the new reference; the Sample to publish, or None (first of an anchor, or stale)."""
+        h = self.hello
+        self._carry = (s.link_counts, s.motor_counts, h.link_cpr, h.motor_cpr)
         # MCU time, unwrapped
         if prev is not None:
             dseq = (s.seq - prev.seq) & 0xFFFF
@@ -247,6 +292,11 @@ class Link:
         motor = self.cfg.motor_encoder.angle(s.motor_counts + self._motor_base)
         v_link = self._vel_link.update(link, mcu_t)
         v_motor = self._vel_motor.update(motor, mcu_t)
+        if prev is None:
+            # the first sample of an anchor has no velocity yet: published, it would read 0 rad/s
+            # whatever the joints do (answer 9)
+            self.stats.anchor_samples += 1
+            return None
         if offset - self._min_offset > self.cfg.max_lag:
             self.stats.late_frames += 1
             return None
@@ -401,6 +451,7 @@ class Link:
             'mcu_firmware': f'{h.fw_version >> 8}.{h.fw_version & 0xFF}' if h else '',
             'mcu_state_period_us': h.state_period_us if h else -1,
             'mcu_watchdog_ms': h.watchdog_ms if h else -1,
+            'mcu_u_max_mv': h.u_max_mv if h else -1,
             'mcu_enabled': bool(s and s.enabled), 'mcu_watchdog': bool(s and s.watchdog),
             'mcu_driver_fault': bool(s and s.driver_fault),
             'applied_voltage': s.voltage if s else 0.0,
@@ -422,6 +473,8 @@ class Link:
         s = self.last_state
         if s is not None and s.driver_fault:
             return 2, 'motor driver fault'
+        if self.mcu_warning:
+            return 1, self.mcu_warning
         if self.last_reset_at is not None and now - self.last_reset_at <= self.cfg.reset_warn_time:
             extra = ('angles carried over' if self.cfg.on_reset == 'continue'
                      else 'encoders re-zeroed at the reset position')

@@ -61,6 +61,16 @@ ERROR_CODES = {
 WIRE_VOLTAGE_LIMIT = 32.767
 
 
+def volts_to_mv(volts: float) -> int:
+    """``u_mv`` of a voltage already clamped to the wire range (PROTOCOL.md, section 3, "voltage").
+
+    The nearest integer millivolt, halves away from zero (C ``lround(volts * 1000)``), so that
+    +v and -v give opposite commands; Python's ``round`` would send 2 mV for 2.5 mV and -2 mV for -2.5.
+    """
+    mv = math.floor(abs(volts) * 1000.0 + 0.5)
+    return int(-mv if volts < 0 else mv)
+
+
 def crc16(data: bytes) -> int:
     """CRC-16/CCITT-FALSE of ``data`` (poly 0x1021, init 0xFFFF, no reflection, xorout 0)."""
     return binascii.crc_hqx(data, CRC_INIT)
@@ -179,7 +189,7 @@ class Command:
         if not enable or not isinstance(volts, (int, float)) or not math.isfinite(volts):
             return cls(flags=0, seq=seq & 0xFFFF, u_mv=0)
         v = -limit if volts < -limit else limit if volts > limit else float(volts)
-        return cls(flags=CMD_ENABLE, seq=seq & 0xFFFF, u_mv=int(round(v * 1000.0)))
+        return cls(flags=CMD_ENABLE, seq=seq & 0xFFFF, u_mv=volts_to_mv(v))
 
     def _fields(self):
         return (self.flags, self.seq, self.u_mv)
@@ -343,7 +353,7 @@ class Decoder:
 __all__ = [
     'PROTOCOL_VERSION', 'DEFAULT_BAUD', 'DECODER_CAPACITY', 'STATE', 'HELLO', 'ERROR', 'COMMAND',
     'HELLO_REQUEST', 'FLAG_ENABLED', 'FLAG_WATCHDOG', 'FLAG_DRIVER_FAULT', 'FLAG_CLAMPED',
-    'FLAG_RX_ERROR', 'CMD_ENABLE', 'ERROR_CODES', 'WIRE_VOLTAGE_LIMIT', 'crc16', 'ProtocolError',
+    'FLAG_RX_ERROR', 'CMD_ENABLE', 'ERROR_CODES', 'WIRE_VOLTAGE_LIMIT', 'volts_to_mv', 'crc16', 'ProtocolError',
     'State', 'Hello', 'ErrorReport', 'Command', 'HelloRequest', 'Message', 'MESSAGE_TYPES',
     'PAYLOAD_LENGTH', 'FRAME_LENGTH', 'MCU_TO_HOST', 'HOST_TO_MCU', 'pack', 'encode', 'unpack',
     'decode', 'DecoderStats', 'Decoder',

@@ -630,6 +630,58 @@ static void test_fw_periodic_hello(void)
     CHECK_EQ(hellos, 3); /* boot, 1 s, 2 s */
 }
 
+/* PROTOCOL.md 5, answers 2, 3 and 7: the first COMMAND after a boot is no gap whatever its seq;
+ * WATCHDOG is set at boot without an ERROR 6; a code's first ERROR goes out at the next tick. */
+static void test_fw_boot_answers(void)
+{
+    static fjm_fw_t fw;
+    fake_t f;
+    fjm_hal_t hal;
+    fjm_fw_config_t cfg;
+    fjm_msg_t msgs[256];
+    const fjm_msg_t *e, *s;
+    int n, i, watchdog_errors = 0;
+    uint32_t t;
+    setup(&fw, &f, &hal, &cfg, 0u);
+    /* 2 s at boot without a host: WATCHDOG set all along, and never an ERROR 6 */
+    for (t = 2500u; t <= 2000000u; t += 2500u) {
+        fjm_fw_tick(&fw, t);
+        fjm_fw_poll(&fw, t + 1000u);
+        n = drain(&f, msgs, 256);
+        for (i = 0; i < n; ++i) {
+            watchdog_errors += msgs[i].type == FJM_MSG_ERROR && msgs[i].u.error.code == FJM_ERR_WATCHDOG;
+            if (msgs[i].type == FJM_MSG_STATE) CHECK(msgs[i].u.state.flags & FJM_FLAG_WATCHDOG);
+        }
+    }
+    CHECK_EQ(watchdog_errors, 0);
+    CHECK_EQ(fw.stats.watchdog_trips, 0);
+    /* the host's seq keeps counting across the MCU's boot: seq 5000 first is not a gap */
+    send_cmd(&fw, 5000u, 1000, 1, 2001000u, 0);
+    CHECK_EQ(fw.stats.cmd_seq_gaps, 0);
+    CHECK_EQ(fw.err_count[FJM_ERR_CMD_SEQ_GAP], 0);
+    CHECK_EQ(f.out_enable, 1);
+    send_cmd(&fw, 5001u, 1000, 1, 2001500u, 0);
+    CHECK_EQ(fw.stats.cmd_seq_gaps, 0);
+    send_cmd(&fw, 5003u, 1000, 1, 2002000u, 0);   /* from here on gaps count */
+    CHECK_EQ(fw.stats.cmd_seq_gaps, 1);
+    /* that gap's ERROR 5 is its first: it goes out with the very next STATE (no HELLO due) */
+    fjm_fw_tick(&fw, 2002500u);
+    n = drain(&f, msgs, 256);
+    e = find(msgs, n, FJM_MSG_ERROR);
+    s = find(msgs, n, FJM_MSG_STATE);
+    CHECK(s != NULL);
+    CHECK(e && e->u.error.code == FJM_ERR_CMD_SEQ_GAP && e->u.error.count == 1 && e->u.error.detail == 1);
+    /* the watchdog's first trip after commands is reported at once too */
+    for (t = 2005000u; t <= 2060000u; t += 2500u) {
+        fjm_fw_tick(&fw, t);
+        n = drain(&f, msgs, 256);
+        e = find(msgs, n, FJM_MSG_ERROR);
+        if (fw.stats.watchdog_trips) break;
+    }
+    CHECK_EQ(fw.stats.watchdog_trips, 1);
+    CHECK(e && e->u.error.code == FJM_ERR_WATCHDOG && e->u.error.count == 1);
+}
+
 int main(int argc, char **argv)
 {
     test_crc_check_value();
@@ -640,6 +692,7 @@ int main(int argc, char **argv)
     test_fw_watchdog();
     test_fw_errors();
     test_fw_periodic_hello();
+    test_fw_boot_answers();
     if (argc > 1) {
         test_vectors(argv[1]);
     } else {
