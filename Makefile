@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.fjm-setup
 # ROS_DOMAIN_ID of their own unless one is set; the benchmarks use fixed private ones.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: setup demo test test-fast bench firmware clean
+.PHONY: setup demo test test-fast test-target bench firmware clean
 
 setup: $(STAMP)
 
@@ -32,6 +32,13 @@ test: setup firmware
 
 firmware:
 	$(MAKE) -C fjm_bridge/firmware
+
+# The STM32F411 image and the same firmware on QEMU's Cortex-M4 (needs gcc-arm-none-eabi,
+# libnewlib-arm-none-eabi, qemu-system-arm; `make test` does not).
+test-target: setup
+	$(BIN)/python -m pip install --disable-pip-version-check -q -r requirements-target.txt
+	$(MAKE) -C fjm_bridge/firmware target
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests/test_firmware_target.py
 
 bench: setup
 	$(BIN)/python scripts/bench_core.py

@@ -166,7 +166,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--realtime-priority', type=int, default=60,
                     help='SCHED_FIFO priority of the emulator and its plant (0: normal scheduling). Above '
                          "the nodes' 50: a real MCU does not wait for the host's CPU")
-    ap.add_argument('--binary', help='emulator binary (default: firmware/build/fjm_emulator, built if missing)')
+    ap.add_argument('--binary', help='emulator binary (default: firmware/build/fjm_emulator, built if missing; '
+                                     'with --qemu: firmware/build/target/fjm_rig_qemu.elf)')
+    ap.add_argument('--icount', action='store_true',
+                    help='with --qemu: -icount shift=0, STATS in guest instructions (the guest runs slower)')
+    ap.add_argument('--qemu', action='store_true',
+                    help='run the target firmware on QEMU netduinoplus2 (Cortex-M4F) with the plant in C instead '
+                         '(fjm_bridge.qemu_rig; honours --link, --tx-log, --rx-log, --disturbance, --no-hold, '
+                         '--boot-counter, --corrupt-rx, --seed, --realtime-priority)')
     return ap
 
 
@@ -198,6 +205,9 @@ def emulator_argv(args, plant_cfg, plant_fds=None) -> list:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.qemu:
+        from fjm_bridge import qemu_rig
+        return qemu_rig.main(args, firmware_dir())
     from fjm_description.config import ConfigError, load_plant_config
     try:
         plant_cfg = load_plant_config(args.params_file)

@@ -180,6 +180,8 @@ static void set_output(void *ctx, int16_t mv, int enable)
         dbg_kv("t_us", t);
         dbg_kv("last_cmd_us", fw.last_cmd_us);
         dbg_kv("off_after_us", (uint32_t)(t - fw.last_cmd_us));
+        /* how late the main loop got to the tick on this host (QEMU shares its CPUs) */
+        dbg_kv("tick_late_us", (uint32_t)(t - systick_periods * STATE_PERIOD_US));
         dbg_kv("watchdog", (fw.flags & FJM_FLAG_WATCHDOG) != 0u);
         dbg_str("\n");
     }
