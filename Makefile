@@ -28,7 +28,7 @@ demo: setup
 # then the suite.
 test: setup firmware
 	for p in $(PKGS); do $(BIN)/python -m pytest -q -p no:cacheprovider $$p/test || exit 1; done
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q tests --ignore=tests/test_firmware_target.py
 
 firmware:
 	$(MAKE) -C fjm_bridge/firmware

@@ -191,6 +191,12 @@ def main(args, fw_dir: Path) -> int:
     sock_path, qmp_path = os.path.join(tmp, 'usart2.sock'), os.path.join(tmp, 'qmp.sock')
     flags = (0 if not args.no_hold else NO_HOLD) | (LOG_COMMANDS if args.rx_log else 0)
     argv = qemu_argv(elf, sock_path, qmp_path, args.disturbance, args.boot_counter, flags, args.icount)
+    if args.realtime_priority > 0:
+        # the relay's threads (created below) inherit it: a rig's UART does not wait for the host's CPU
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
+        except (OSError, AttributeError):
+            pass
     if args.realtime_priority > 0 and shutil.which('chrt'):
         # as fjm-emulator: a real MCU does not wait for the host's CPU (QEMU idles in WFI)
         argv = ['chrt', '-f', str(args.realtime_priority)] + argv
@@ -272,5 +278,3 @@ def main(args, fw_dir: Path) -> int:
                 qemu.kill()
                 qemu.wait()
         shutil.rmtree(tmp, ignore_errors=True)
-
-

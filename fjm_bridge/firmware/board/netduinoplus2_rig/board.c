@@ -4,8 +4,12 @@
  * (board/virtual_rig/rig_plant.c) on the emulated FPU. Started by `fjm-emulator --qemu`.
  *
  * What QEMU 7.2 models and what it does not (measured, see fjm_bridge/README.md):
- *   - SysTick is exact at a fixed 168 MHz: it is the 400 Hz tick and, with its period count,
- *     the microsecond clock (and, under -icount shift=0, the instruction counter: 1 ns each);
+ *   - SysTick is exact at a fixed 168 MHz, but its interrupts merge when QEMU runs late (measured:
+ *     1.2 % of the periods lost on a quiet host, 2/3 under load), so it is only the wake-up (4 kHz)
+ *     and, under -icount shift=0, the instruction counter (1 ns each) over short windows;
+ *   - TIM2's counter is computed from QEMU's clock when read (its timer clock is 1 GHz, not the
+ *     chip's, hence "its periodic interrupt runs at the wrong rate"): with PSC 999 it is the 1 MHz
+ *     microsecond clock, and the 400 Hz tick is scheduled on it;
  *   - RCC, GPIO, IWDG and RTC are stubs that read 0: no clock set-up, no IWDG, the boot counter
  *     comes from the configuration block below;
  *   - USART TX interrupts never fire: TX polls TXE (bounded); RX is interrupt-driven (RXNEIE);
@@ -23,7 +27,9 @@
 
 #define CPU_HZ 168000000u
 #define STATE_PERIOD_US 2500u
-#define SYSTICK_RELOAD (CPU_HZ / 1000000u * STATE_PERIOD_US - 1u)
+#define WAKE_HZ 4000u /* SysTick: the main loop looks at the clock this often (tick late by < 250 us) */
+#define SYSTICK_RELOAD (CPU_HZ / WAKE_HZ - 1u)
+#define QEMU_TIMER_HZ 1000000000u /* QEMU's stm32f2xx timer clock (netduinoplus2) */
 #define PWM_STEPS 5000u /* TIM1 ARR + 1 at 20 kHz from 100 MHz, as on the F411 */
 #define SUPPLY_MV 12000u
 #define STATS_EVERY_TICKS 100u
@@ -46,7 +52,7 @@ static fjm_fw_t fw;
 static rig_plant_t plant;
 static fjm_extend16_t hall;
 static volatile uint32_t systick_periods;
-static volatile uint8_t tick_due;
+static uint32_t next_tick_us;
 static float u_applied;      /* V at the motor, from the PWM duty */
 static int drive_enabled;
 static int hold = 1;
@@ -76,17 +82,7 @@ static uint64_t counts_now(void)
 
 static uint32_t now_us(void)
 {
-    uint32_t p1, p2, v, pend;
-    do {
-        p1 = systick_periods;
-        v = SYSTICK_CVR;
-        pend = SCB_ICSR & SCB_ICSR_PENDSTSET;
-        p2 = systick_periods;
-    } while (p1 != p2);
-    if (pend && v > SYSTICK_RELOAD / 2u) {
-        ++p1;
-    }
-    return p1 * STATE_PERIOD_US + (SYSTICK_RELOAD - v) / (CPU_HZ / 1000000u);
+    return TIM_CNT(TIM2_BASE);
 }
 
 /* ---- debug port: USART1, polled */
@@ -181,7 +177,7 @@ static void set_output(void *ctx, int16_t mv, int enable)
         dbg_kv("last_cmd_us", fw.last_cmd_us);
         dbg_kv("off_after_us", (uint32_t)(t - fw.last_cmd_us));
         /* how late the main loop got to the tick on this host (QEMU shares its CPUs) */
-        dbg_kv("tick_late_us", (uint32_t)(t - systick_periods * STATE_PERIOD_US));
+        dbg_kv("tick_late_us", (uint32_t)(t - (next_tick_us - STATE_PERIOD_US)));
         dbg_kv("watchdog", (fw.flags & FJM_FLAG_WATCHDOG) != 0u);
         dbg_str("\n");
     }
@@ -206,8 +202,7 @@ void USART2_IRQHandler(void);
 
 void SysTick_Handler(void)
 {
-    systick_periods = systick_periods + 1u;
-    tick_due = 1u;
+    systick_periods = systick_periods + 1u; /* wakes the main loop */
 }
 
 void USART2_IRQHandler(void)
@@ -273,6 +268,10 @@ int main(void)
     USART_CR1(USART2_BASE) = FJM_BIT(USART_CR1_UE) | FJM_BIT(USART_CR1_TE) | FJM_BIT(USART_CR1_RE) |
                              FJM_BIT(USART_CR1_RXNEIE);
     fjm_nvic_enable(USART2_IRQn);
+    TIM_PSC(TIM2_BASE) = QEMU_TIMER_HZ / 1000000u - 1u;
+    TIM_ARR(TIM2_BASE) = 0xFFFFFFFFu;
+    TIM_EGR(TIM2_BASE) = FJM_BIT(TIM_EGR_UG);
+    TIM_CR1(TIM2_BASE) = FJM_BIT(TIM_CR1_CEN);
     SYSTICK_RVR = SYSTICK_RELOAD;
     SYSTICK_CVR = 0u;
     SYSTICK_CSR = SYSTICK_CSR_ENABLE | SYSTICK_CSR_TICKINT | SYSTICK_CSR_CLKSOURCE;
@@ -284,6 +283,7 @@ int main(void)
     hal.driver_fault = 0;
     hal.ctx = 0;
     plant_us = now_us();
+    next_tick_us = plant_us + STATE_PERIOD_US;
     fjm_fw_init(&fw, &cfg, &hal, now_us());
     dbg_str("EVENT boot");
     dbg_kv("boot_counter", cfg.boot_counter);
@@ -309,15 +309,20 @@ int main(void)
             }
             last_seq = fw.last_cmd_seq;
         }
-        if (tick_due) {
+        if ((int32_t)(now_us() - next_tick_us) >= 0) {
             uint32_t now = now_us();
             uint64_t dt;
-            tick_due = 0u;
+            next_tick_us += STATE_PERIOD_US;
+            if ((int32_t)(now - next_tick_us) >= 0) {
+                next_tick_us = now + STATE_PERIOD_US; /* QEMU was held up: no burst of catch-up ticks */
+            }
             advance_plant(now);
             c0 = counts_now();
             p0 = plant_counts;
             fjm_fw_tick(&fw, now);
-            dt = counts_now() - c0 - (plant_counts - p0);
+            dt = counts_now() - c0;
+            /* without -icount a merged SysTick period can make the window negative: not counted */
+            dt = dt > plant_counts - p0 && dt < CPU_HZ ? dt - (plant_counts - p0) : 0u;
             tick_counts += dt;
             if (dt > tick_max) tick_max = dt;
             if (++ticks % STATS_EVERY_TICKS == 0u) {
@@ -325,7 +330,7 @@ int main(void)
             }
         }
         fjm_irq_disable();
-        if (!tick_due && fw.rx_head == fw.rx_tail) {
+        if ((int32_t)(now_us() - next_tick_us) < 0 && fw.rx_head == fw.rx_tail) {
             fjm_wfi(); /* wakes on a pending interrupt even while masked */
         }
         fjm_irq_enable();
