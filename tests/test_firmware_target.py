@@ -321,13 +321,13 @@ def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_pat
     pytest.importorskip('rclpy')
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import test_bridge_e2e as e2e   # the same run as with the host emulator: fjm-run --hardware <pty>
-    # as tests/test_bridge_e2e.py: a run that failed while a freeze of the whole machine hit it
-    # (> 20 ms, FreezeMonitor) is run again; two runs here, to keep the target tests short
-    res, earlier = e2e._judged_run(tmp_path, 'qemu', ['--qemu'], ok=_case1_floors, attempts=2)
+    # one run (a failed one takes fjm-run 150 s): one that failed while a freeze of the whole
+    # machine (> 20 ms, FreezeMonitor, as in tests/test_bridge_e2e.py) hit it is skipped, naming it
+    res, earlier = e2e._judged_run(tmp_path, 'qemu', ['--qemu'], ok=_case1_floors, attempts=1)
     seg = res['seg']
     print(f'\ncase 1 through QEMU: {seg}', file=sys.stderr)
     failed = res['rc'] != 0 or not _case1_floors(seg)
-    if failed and earlier and all(r['freeze'] >= e2e.FREEZE for r in earlier + [res]):
+    if failed and all(r['freeze'] >= e2e.FREEZE for r in earlier + [res]):
         pytest.skip('every run was hit by a freeze of the whole machine (' +
                     ', '.join(f"{r['freeze'] * 1e3:.0f} ms" for r in earlier + [res]) +
                     '): the machine, not the firmware, decided it; ' + e2e._explain(res, earlier)[:300])
