@@ -11,6 +11,31 @@ HEADERS := include/fjm_proto.h include/fjm_fw.h
 
 .PHONY: all bins test clean target
 
+all: test
+
+bins: $(BUILD)/test_fw $(BUILD)/fjm_emulator $(BUILD)/fjm_codec
+
+test: bins
+	$(BUILD)/test_fw vectors/frames.txt
+
+$(BUILD)/%.o: src/%.c $(HEADERS) | $(BUILD)
+	$(CC) $(FWFLAGS) -c $< -o $@
+
+$(BUILD)/test_fw: tests/test_fw.c $(FW_OBJ) $(HEADERS)
+	$(CC) $(HOSTFLAGS) $< $(FW_OBJ) -o $@
+
+$(BUILD)/fjm_emulator: host/emulator.c $(FW_OBJ) $(HEADERS)
+	$(CC) $(HOSTFLAGS) $< $(FW_OBJ) -o $@
+
+$(BUILD)/fjm_codec: host/codec_tool.c $(BUILD)/fjm_proto.o $(HEADERS)
+	$(CC) $(HOSTFLAGS) $< $(BUILD)/fjm_proto.o -o $@
+
+$(BUILD):
+	mkdir -p $@
+
+clean:
+	rm -rf $(BUILD)
+
 # ---- target builds (needs gcc-arm-none-eabi and libnewlib-arm-none-eabi; `make` above does not)
 # fjm_f411:     the rig's firmware for the STM32F411 (Nucleo-F411RE): .elf/.bin/.hex to flash
 # fjm_rig_qemu: the same fw/proto sources for QEMU's netduinoplus2 (STM32F405) with the virtual rig
@@ -53,28 +78,3 @@ $(TBUILD)/fjm_rig_qemu.elf: $(QEMU_SRC:%.c=$(TBUILD)/qemu/%.o) linker/stm32f405r
 # the virtual rig's plant on this host, for the test that compares it with fjm_sim's
 $(BUILD)/rig_plant_tool: board/virtual_rig/rig_plant_tool.c board/virtual_rig/rig_plant.c board/virtual_rig/rig_plant.h | $(BUILD)
 	$(CC) $(FWFLAGS) -Iboard/virtual_rig board/virtual_rig/rig_plant_tool.c board/virtual_rig/rig_plant.c -lm -o $@
-
-all: test
-
-bins: $(BUILD)/test_fw $(BUILD)/fjm_emulator $(BUILD)/fjm_codec
-
-test: bins
-	$(BUILD)/test_fw vectors/frames.txt
-
-$(BUILD)/%.o: src/%.c $(HEADERS) | $(BUILD)
-	$(CC) $(FWFLAGS) -c $< -o $@
-
-$(BUILD)/test_fw: tests/test_fw.c $(FW_OBJ) $(HEADERS)
-	$(CC) $(HOSTFLAGS) $< $(FW_OBJ) -o $@
-
-$(BUILD)/fjm_emulator: host/emulator.c $(FW_OBJ) $(HEADERS)
-	$(CC) $(HOSTFLAGS) $< $(FW_OBJ) -o $@
-
-$(BUILD)/fjm_codec: host/codec_tool.c $(BUILD)/fjm_proto.o $(HEADERS)
-	$(CC) $(HOSTFLAGS) $< $(BUILD)/fjm_proto.o -o $@
-
-$(BUILD):
-	mkdir -p $@
-
-clean:
-	rm -rf $(BUILD)

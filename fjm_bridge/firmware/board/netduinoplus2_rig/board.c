@@ -5,11 +5,12 @@
  *
  * What QEMU 7.2 models and what it does not (measured, see fjm_bridge/README.md):
  *   - SysTick is exact at a fixed 168 MHz, but its interrupts merge when QEMU runs late (measured:
- *     1.2 % of the periods lost on a quiet host, 2/3 under load), so it is only the wake-up (4 kHz)
- *     and, under -icount shift=0, the instruction counter (1 ns each) over short windows;
+ *     1.2 % of the periods lost on a quiet host, 2/3 under load): it is the 400 Hz tick (a merged
+ *     period is a tick left out, as a late tick on the chip) and, under -icount shift=0, the
+ *     instruction counter (1 ns each) over short windows, not the clock;
  *   - TIM2's counter is computed from QEMU's clock when read (its timer clock is 1 GHz, not the
  *     chip's, hence "its periodic interrupt runs at the wrong rate"): with PSC 999 it is the 1 MHz
- *     microsecond clock, and the 400 Hz tick is scheduled on it;
+ *     microsecond clock of t_us;
  *   - RCC, GPIO, IWDG and RTC are stubs that read 0: no clock set-up, no IWDG, the boot counter
  *     comes from the configuration block below;
  *   - USART TX interrupts never fire: TX polls TXE (bounded); RX is interrupt-driven (RXNEIE);
@@ -27,8 +28,7 @@
 
 #define CPU_HZ 168000000u
 #define STATE_PERIOD_US 2500u
-#define WAKE_HZ 4000u /* SysTick: the main loop looks at the clock this often (tick late by < 250 us) */
-#define SYSTICK_RELOAD (CPU_HZ / WAKE_HZ - 1u)
+#define SYSTICK_RELOAD (CPU_HZ / 1000000u * STATE_PERIOD_US - 1u)
 #define QEMU_TIMER_HZ 1000000000u /* QEMU's stm32f2xx timer clock (netduinoplus2) */
 #define PWM_STEPS 5000u /* TIM1 ARR + 1 at 20 kHz from 100 MHz, as on the F411 */
 #define SUPPLY_MV 12000u
@@ -52,7 +52,8 @@ static fjm_fw_t fw;
 static rig_plant_t plant;
 static fjm_extend16_t hall;
 static volatile uint32_t systick_periods;
-static uint32_t next_tick_us;
+static volatile uint8_t tick_due;
+static uint32_t last_tick_us;
 static float u_applied;      /* V at the motor, from the PWM duty */
 static int drive_enabled;
 static int hold = 1;
@@ -128,6 +129,13 @@ static void dbg_kv(const char *key, uint64_t v)
     dbg_u64(v);
 }
 
+/* How much later than one period after the previous tick this one runs (QEMU held up), us. */
+static uint32_t tick_late(uint32_t now)
+{
+    uint32_t since = now - last_tick_us;
+    return since > STATE_PERIOD_US ? since - STATE_PERIOD_US : 0u;
+}
+
 /* ---- the virtual rig */
 static void advance_plant(uint32_t now)
 {
@@ -177,7 +185,7 @@ static void set_output(void *ctx, int16_t mv, int enable)
         dbg_kv("last_cmd_us", fw.last_cmd_us);
         dbg_kv("off_after_us", (uint32_t)(t - fw.last_cmd_us));
         /* how late the main loop got to the tick on this host (QEMU shares its CPUs) */
-        dbg_kv("tick_late_us", (uint32_t)(t - (next_tick_us - STATE_PERIOD_US)));
+        dbg_kv("tick_late_us", tick_late(t));
         dbg_kv("watchdog", (fw.flags & FJM_FLAG_WATCHDOG) != 0u);
         dbg_str("\n");
     }
@@ -202,7 +210,8 @@ void USART2_IRQHandler(void);
 
 void SysTick_Handler(void)
 {
-    systick_periods = systick_periods + 1u; /* wakes the main loop */
+    systick_periods = systick_periods + 1u;
+    tick_due = 1u;
 }
 
 void USART2_IRQHandler(void)
@@ -283,7 +292,7 @@ int main(void)
     hal.driver_fault = 0;
     hal.ctx = 0;
     plant_us = now_us();
-    next_tick_us = plant_us + STATE_PERIOD_US;
+    last_tick_us = plant_us;
     fjm_fw_init(&fw, &cfg, &hal, now_us());
     dbg_str("EVENT boot");
     dbg_kv("boot_counter", cfg.boot_counter);
@@ -309,13 +318,10 @@ int main(void)
             }
             last_seq = fw.last_cmd_seq;
         }
-        if ((int32_t)(now_us() - next_tick_us) >= 0) {
+        if (tick_due) {
             uint32_t now = now_us();
             uint64_t dt;
-            next_tick_us += STATE_PERIOD_US;
-            if ((int32_t)(now - next_tick_us) >= 0) {
-                next_tick_us = now + STATE_PERIOD_US; /* QEMU was held up: no burst of catch-up ticks */
-            }
+            tick_due = 0u;
             advance_plant(now);
             c0 = counts_now();
             p0 = plant_counts;
@@ -325,12 +331,13 @@ int main(void)
             dt = dt > plant_counts - p0 && dt < CPU_HZ ? dt - (plant_counts - p0) : 0u;
             tick_counts += dt;
             if (dt > tick_max) tick_max = dt;
+            last_tick_us = now;
             if (++ticks % STATS_EVERY_TICKS == 0u) {
                 print_stats(ticks, tick_counts, tick_max, poll_counts, commands);
             }
         }
         fjm_irq_disable();
-        if ((int32_t)(now_us() - next_tick_us) < 0 && fw.rx_head == fw.rx_tail) {
+        if (!tick_due && fw.rx_head == fw.rx_tail) {
             fjm_wfi(); /* wakes on a pending interrupt even while masked */
         }
         fjm_irq_enable();
