@@ -15,20 +15,29 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 
 from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 FILES = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml']
 
 
 @pytest.fixture
 def stack(procs):
-    """sim (d = 50 N*m, so holding the link needs about -1.7 V) + controller, and a probe."""
+    """sim (d = 50 N*m, so holding the link at 0.3 rad needs about -1.7 V) + controller, and a probe.
+
+    The disturbance acts while the drive outputs a voltage (fjm_sim.plant.Plant): a reference
+    away from the resting link makes the controller drive.
+    """
     procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
     ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
     with Probe('param_probe') as probe:
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(u) > 400, 30, 'the controller to run')
+        procs.wait_for(lambda: len(u) > 400 and probe.count_subscribers('/fjm/reference') > 0, 60,
+                       'the controller to run')
         wait_until_driving(probe, state)
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
+                                                        points=[JointTrajectoryPoint(positions=[0.3])]))
+        assert probe.wait_for(lambda: abs(u.last().data) > 1.0, timeout=5), 'the controller does not drive'
         yield probe, u, state, ctl
 
 
@@ -102,10 +111,12 @@ def test_reset_forgets_the_disturbance_estimate(stack):
     res = probe.call(Trigger, '/synergetic/reset', Trigger.Request())
     t_reset = time.monotonic()
     assert res.success, res.message
-    time.sleep(0.2)
-    after = [m.data[i_d] for _, t, m in state.snapshot() if t > t_reset]
-    # (a state message or two may have been on the way when the service answered)
-    i0 = min(range(min(len(after), 10)), key=lambda i: abs(after[i]))
-    assert after and abs(after[i0]) < 1.0, f'd_hat right after ~/reset: {after[:10]} N*m'
+    # messages published before the reset may still be on their way (a loaded machine delays
+    # delivery by tens of ms): wait for the first one that shows the reset, by its content
+    assert probe.wait_for(lambda: any(abs(m.data[i_d]) < 1.0 for _, t, m in state.since(t_reset)), timeout=5), \
+        f'd_hat after ~/reset: {[round(m.data[i_d], 2) for _, t, m in state.since(t_reset)][:10]} N*m'
+    after = [m.data[i_d] for _, t, m in state.since(t_reset)]
+    i0 = next(i for i, d in enumerate(after) if abs(d) < 1.0)
+    assert all(d > 5.0 for d in after[:i0]), 'd_hat fell before the reset took effect'
     # ... and it adapts again from there
-    assert after[-1] > after[i0]
+    assert probe.wait_for(lambda: state.last().data[i_d] > after[i0] + 1.0, timeout=5)
