@@ -261,10 +261,20 @@ def test_qemu_rig_stopping_the_host_turns_the_output_off_within_50_ms_on_the_mcu
     host = Host(emu.link)
     msgs = host.run(30.0, volts=4.0, until=lambda out: sum(isinstance(m, p.State) and m.enabled for m in out) >= 100)
     t_end = [m for m in msgs if isinstance(m, p.State)][-1].t_us
-    while True:   # the host fell silent; earlier trips (a slow start of this host) are not it
-        ev = _kv(emu.wait_for('EVENT off', timeout=30.0))
-        if ev['t_us'] > t_end:
+    emu.wait_for('EVENT off', timeout=30.0)
+    # commands still in flight on this loaded machine may re-enable it after a first trip: wait
+    # until the firmware has taken the last of them (its STATS line, every 0.25 s, stops moving)
+    import time
+    rx, deadline = None, time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        now_rx = emu.stats()['rx_frames']
+        if now_rx == rx:
             break
+        rx = now_rx
+        time.sleep(0.5)
+    offs = [_kv(line) for line in list(emu.lines) if line.startswith('EVENT off')]
+    ev = offs[-1]   # the trip after the last command
+    assert ev['t_us'] > t_end
     assert ev['watchdog'] == 1
     # off no later than 50 ms after the last valid command, on the MCU clock; the tick that
     # cut it may have been reached late by this shared machine (tick_late_us), not by the firmware
