@@ -257,7 +257,7 @@ int main(void)
     fjm_hal_t hal;
     uint32_t ticks = 0u, commands = 0u, last_rx = 0u;
     uint64_t tick_counts = 0u, tick_max = 0u, poll_counts = 0u;
-    uint16_t last_seq = 0u;
+    uint16_t last_seq = 0u; /* the host's first COMMAND has seq 1 on a fresh connection */
 
     fjm_fw_default_config(&cfg);
     cfg.state_period_us = STATE_PERIOD_US;
@@ -305,7 +305,8 @@ int main(void)
         fjm_fw_poll(&fw, now_us());
         poll_counts += counts_now() - c0 - (plant_counts - p0);
         if (fw.stats.rx_frames != last_rx) {
-            commands += fw.last_cmd_seq != last_seq; /* the host never sends one seq twice */
+            /* several may land in one poll: count by the host's seq (+1 each), not by polls */
+            commands += (uint16_t)(fw.last_cmd_seq - last_seq);
             last_rx = fw.stats.rx_frames;
             if (fw.last_cmd_seq != last_seq && (rig_flags & RIG_LOG_COMMANDS)) {
                 dbg_str("CMD");
