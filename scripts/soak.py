@@ -12,9 +12,10 @@ Not part of CI (it takes the machine for ``--duration`` s). What it does:
 2. Once ``fjm-run`` says the run began (the stack is up, the first reference was sent), churns
    the machine on a fixed schedule (:func:`churn_schedule`): every 5 s it starts a subscriber
    of ``/joint_states`` (this script with ``--subscriber``: a real rclpy node in a new process,
-   as ``ros2 topic echo`` is) and stops it 2.5 s later; for 2 s of every 10 s it runs a CPU hog
-   (a busy Python loop per ``--hogs``), its phase moving 1 s each cycle so it meets moves and
-   rests alike; once, in the middle of a rest, it freezes the sim for 300 ms (SIGSTOP, then
+   as ``ros2 topic echo`` is) and stops it 4 s later once it has received for 1 s
+   (:func:`subscriber_due`; on a loaded machine its start-up alone can take longer); for 2 s of
+   every 10 s it runs a CPU hog (a busy Python loop per ``--hogs``), its phase moving 1 s each
+   cycle so it meets moves and rests alike; once, in the middle of a rest, it freezes the sim for 300 ms (SIGSTOP, then
    SIGCONT).
 3. Samples ``VmRSS`` of each node (``OUT/pids.json``: sim, controller, setpoint, recorder) from
    ``/proc/PID/status``: first when the run begins, then every ``--rss-period`` s.
@@ -90,22 +91,17 @@ def case1_repeated(duration: float, half_period: float = 5.0, disturbance: float
             'trajectory': {'kind': 'steps', 'steps': steps, 'initial': 0.0}}
 
 
-def churn_schedule(duration: float, sub_every: float = 5.0, sub_life: float = 4.0,
-                   hog_every: float = 10.0, hog_on: float = 2.0, hog_shift: float = 1.0,
-                   freeze_at: float | None = None) -> list[tuple[float, str]]:
+def churn_schedule(duration: float, sub_every: float = 5.0, hog_every: float = 10.0, hog_on: float = 2.0,
+                   hog_shift: float = 1.0, freeze_at: float | None = None) -> list[tuple[float, str]]:
     """Events ``(t, action)`` in run time (s from the start), sorted, all inside ``[0, duration)``.
 
-    Actions: ``sub_start`` / ``sub_stop`` (a subscriber lives ``sub_life`` s, one started every
-    ``sub_every`` s), ``hog_start`` / ``hog_stop`` (on for ``hog_on`` s of every ``hog_every`` s,
-    its start moved by ``hog_shift`` s each cycle, modulo the free part of the cycle, so it meets
-    every phase of the steps), ``freeze`` once at ``freeze_at`` (none when None). A pair that
-    would not end before ``duration`` is not scheduled.
+    Actions: ``sub_start`` every ``sub_every`` s (each subscriber is stopped by
+    :func:`subscriber_due`), ``hog_start`` / ``hog_stop`` (on for ``hog_on`` s of every
+    ``hog_every`` s, its start moved by ``hog_shift`` s each cycle, modulo the free part of the
+    cycle, so it meets every phase of the steps), ``freeze`` once at ``freeze_at`` (none when
+    None). A hog that would not end before ``duration`` is not scheduled.
     """
-    events: list[tuple[float, str]] = []
-    k = 0
-    while k * sub_every + sub_life < duration:
-        events += [(k * sub_every, 'sub_start'), (k * sub_every + sub_life, 'sub_stop')]
-        k += 1
+    events = [(k * sub_every, 'sub_start') for k in range(int(math.ceil(duration / sub_every - 1e-9)))]
     free = hog_every - hog_on
     k = 0
     while True:
@@ -116,8 +112,22 @@ def churn_schedule(duration: float, sub_every: float = 5.0, sub_life: float = 4.
         k += 1
     if freeze_at is not None and 0.0 <= freeze_at < duration:
         events.append((freeze_at, 'freeze'))
-    order = {'sub_stop': 0, 'hog_stop': 0, 'sub_start': 1, 'hog_start': 1, 'freeze': 2}
+    order = {'hog_stop': 0, 'sub_start': 1, 'hog_start': 1, 'freeze': 2}
     return sorted(events, key=lambda e: (e[0], order[e[1]]))
+
+
+def subscriber_due(now: float, started: float, receiving_since: float | None, life: float = 4.0,
+                   hold: float = 1.0, max_life: float = 30.0) -> bool:
+    """Whether a churn subscriber is to be stopped now (times in s, one clock).
+
+    ``life`` s after its start once it has received for at least ``hold`` s, so that every
+    subscriber joins the graph, takes samples and leaves it, even when a loaded machine makes
+    its start-up (Python, rclpy, DDS discovery) take longer than ``life``; one that never
+    receives is stopped after ``max_life`` s.
+    """
+    if now >= started + max_life:
+        return True
+    return receiving_since is not None and now >= max(started + life, receiving_since + hold)
 
 
 def default_freeze_at(duration: float, half_period: float = 5.0) -> float:
@@ -474,7 +484,12 @@ def subscriber_main(topic: str) -> int:
     rclpy.init()
     node = rclpy.create_node(f'soak_subscriber_{os.getpid()}')
     got = [0]
-    node.create_subscription(JointState, topic, lambda _m: got.__setitem__(0, got[0] + 1), 10)
+
+    def take(_msg):
+        if not got[0]:
+            print('receiving', flush=True)  # the soak stops it only after this
+        got[0] += 1
+    node.create_subscription(JointState, topic, take, 10)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -533,11 +548,12 @@ class Churn:
     hogs: int = 1
     hog_seconds: float = 2.0
     freeze_for: float = 0.3
-    sub: Group | None = None
+    sub_life: float = 4.0
+    subs: list = field(default_factory=list)
     hog_procs: list = field(default_factory=list)
     stopping: list = field(default_factory=list)
-    stats: dict = field(default_factory=lambda: {'subscribers_started': 0, 'subscribers_stopped': 0,
-                                                 'subscriber_messages': [], 'hog_runs': 0, 'freezes': []})
+    stats: dict = field(default_factory=lambda: {'subscribers_started': 0, 'subscribers': [], 'hog_runs': 0,
+                                                 'freezes': []})
 
     def _stop_later(self, groups: list, done=None) -> None:
         def work():
@@ -549,29 +565,43 @@ class Churn:
         th.start()
         self.stopping.append(th)
 
-    def sub_start(self, pids: dict) -> None:
-        self.sub_stop(pids)
+    def sub_start(self, _pids: dict) -> None:
         path = self.out / 'churn' / f'subscriber-{self.stats["subscribers_started"]:04d}.log'
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open('wb') as log:
-            self.sub = Group([sys.executable, str(Path(__file__).resolve()), '--subscriber', '/joint_states'],
-                             self.env, stdout=log)
-        self.sub.log = path
+            g = Group([sys.executable, str(Path(__file__).resolve()), '--subscriber', '/joint_states'],
+                      self.env, stdout=log)
+        g.log = path
+        self.subs.append({'group': g, 'started': time.monotonic(), 'receiving': None})
         self.stats['subscribers_started'] += 1
 
-    def sub_stop(self, _pids: dict) -> None:
-        if self.sub is None:
-            return
-        sub, self.sub = self.sub, None
+    def poll(self, force: bool = False) -> None:
+        """Stop the subscribers that are due (:func:`subscriber_due`), all of them with ``force``."""
+        now = time.monotonic()
+        for sub in list(self.subs):
+            if sub['receiving'] is None:
+                try:
+                    if b'receiving' in sub['group'].log.read_bytes():
+                        sub['receiving'] = now
+                except OSError:
+                    pass
+            if force or subscriber_due(now, sub['started'], sub['receiving'], self.sub_life):
+                self.subs.remove(sub)
+                self._stop_sub(sub, now)
+
+    def _stop_sub(self, sub: dict, now: float) -> None:
+        rec = {'ready_after_s': None if sub['receiving'] is None else sub['receiving'] - sub['started'],
+               'life_s': now - sub['started'], 'received': None}
+        self.stats['subscribers'].append(rec)
+        g = sub['group']
 
         def count():
-            self.stats['subscribers_stopped'] += 1
             try:
-                lines = [ln for ln in sub.log.read_text().splitlines() if ln.startswith('{')]
-                self.stats['subscriber_messages'].append(json.loads(lines[-1])['received'] if lines else None)
+                lines = [ln for ln in g.log.read_text().splitlines() if ln.startswith('{')]
+                rec['received'] = json.loads(lines[-1])['received'] if lines else None
             except (OSError, ValueError, KeyError):
-                self.stats['subscriber_messages'].append(None)
-        self._stop_later([sub], count)
+                pass
+        self._stop_later([g], count)
 
     def hog_start(self, pids: dict) -> None:
         self.hog_stop(pids)
@@ -606,7 +636,7 @@ class Churn:
 
     def close(self) -> None:
         """No subscriber, no hog: every process stopped and reaped."""
-        self.sub_stop({})
+        self.poll(force=True)
         self.hog_stop({})
         for th in self.stopping:
             th.join()
@@ -653,11 +683,12 @@ def run_soak(args: argparse.Namespace) -> tuple[int, dict]:
            '--duration', f'{args.duration:g}', '--out', str(out), '--no-report']
     print(f'soak: ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} {" ".join(cmd)}', flush=True)
     freeze_at = default_freeze_at(args.duration) if args.freeze_at is None else args.freeze_at
-    events = churn_schedule(args.duration, sub_life=args.sub_life, freeze_at=None if freeze_at < 0 else freeze_at)
-    churn = Churn(env, out, hogs=args.hogs, freeze_for=args.freeze_for)
+    events = churn_schedule(args.duration, freeze_at=None if freeze_at < 0 else freeze_at)
+    churn = Churn(env, out, hogs=args.hogs, freeze_for=args.freeze_for, sub_life=args.sub_life)
     rss: dict[str, RssTrack] = {}
     starts: dict[int, int | None] = {}
-    info: dict = {'command': cmd, 'ros_domain_id': env['ROS_DOMAIN_ID'], 'freeze_at_s': freeze_at}
+    info: dict = {'command': cmd, 'ros_domain_id': env['ROS_DOMAIN_ID'], 'freeze_at_s': freeze_at,
+                  'hogs': args.hogs, 'load_before': os.getloadavg()}
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
@@ -691,6 +722,7 @@ def run_soak(args: argparse.Namespace) -> tuple[int, dict]:
             while pending and pending[0][0] <= now:
                 _, action = pending.pop(0)
                 getattr(churn, action)(pids)
+            churn.poll()
             if now >= next_rss and now <= args.duration:
                 for name in NODES:
                     pid = pids.get(name)
@@ -714,6 +746,7 @@ def run_soak(args: argparse.Namespace) -> tuple[int, dict]:
         if lock is not None:
             lock.unlink(missing_ok=True)
     info['runner_exit'] = runner.returncode if runner is not None else None
+    info['load_after'] = os.getloadavg()
     info['interrupted'] = interrupted
     info['rss'] = {name: track.summary() for name, track in rss.items()}
     info['churn'] = churn.stats
@@ -736,6 +769,13 @@ def _reap_nodes(out: Path, starts: dict) -> None:
                 pass
 
 
+def _pct(sorted_values: list, q: float) -> float:
+    """Percentile ``q`` of sorted values (nearest rank), NaN when empty."""
+    if not sorted_values:
+        return math.nan
+    return sorted_values[min(len(sorted_values) - 1, int(round(q / 100 * (len(sorted_values) - 1))))]
+
+
 def _angle(v: float) -> str:
     """An error angle: mrad, or rad once it is a runaway."""
     return f'{v * 1e3:.2f} mrad' if abs(v) < 1.0 else f'{v:.4g} rad'
@@ -750,14 +790,21 @@ def print_report(info: dict, res: dict) -> None:
     p = print
     p('\n== soak: results ==')
     p(f'run window {res.get("window_s", math.nan):.1f} s; ROS_DOMAIN_ID {info["ros_domain_id"]}; '
-      f'fjm-run exit {info["runner_exit"]}; crashed: {info.get("crashed") or "none"}')
+      f'fjm-run exit {info["runner_exit"]}; crashed: {info.get("crashed") or "none"}; load average (1/5/15 min) '
+      f'before {"/".join(f"{v:.1f}" for v in info.get("load_before", ()))}, '
+      f'after {"/".join(f"{v:.1f}" for v in info.get("load_after", ()))}')
     for err in info.get('runner_errors') or ():
         p(f'  fjm-run error: {err}')
     ch = info['churn']
-    msgs = [m for m in ch['subscriber_messages'] if m is not None]
-    p(f'churn: {ch["subscribers_started"]} subscribers started, {ch["subscribers_stopped"]} stopped '
-      f'(/joint_states received each: min {min(msgs) if msgs else "n/a"}, max {max(msgs) if msgs else "n/a"}); '
-      f'{ch["hog_runs"]} CPU hog runs; freezes of the sim: '
+    subs = ch['subscribers']
+    ready = sorted(r['ready_after_s'] for r in subs if r['ready_after_s'] is not None)
+    lives = sorted(r['life_s'] for r in subs)
+    got = [r['received'] for r in subs if r['received']]
+    p(f'churn: {ch["subscribers_started"]} subscribers of /joint_states started (one every 5 s), {len(subs)} '
+      f'stopped; {len(ready)} received before they were stopped ({min(got) if got else 0}-{max(got) if got else 0} '
+      f'messages); start to first sample p50 {_pct(ready, 50):.1f} s, max {_pct(ready, 100):.1f} s; life p50 '
+      f'{_pct(lives, 50):.1f} s, max {_pct(lives, 100):.1f} s; '
+      f'{ch["hog_runs"]} CPU hog runs of {info.get("hogs", 1)} process(es); freezes of the sim: '
       + (', '.join(f'{f["length_s"] * 1e3:.0f} ms at t = {t:.1f} s'
                    for f, t in zip(ch['freezes'], res.get('freeze_at_s', []))) or 'none'))
     if 'error' in res:
@@ -813,7 +860,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='run time of the sim freeze, s (default: mid-rest in the middle of the run; < 0: none)')
     p.add_argument('--freeze-for', type=float, default=0.3, metavar='S', help='length of the sim freeze (0.3 s)')
     p.add_argument('--sub-life', type=float, default=4.0, metavar='S',
-                   help='each subscriber (one started every 5 s) is stopped this long after its start (4 s)')
+                   help='each subscriber (one started every 5 s) is stopped this long after its start, once it has '
+                        'received /joint_states for 1 s (default 4 s; at most 30 s)')
     p.add_argument('--settle', type=float, default=1.5, metavar='S',
                    help='a rest begins this long after a step (default 1.5 s)')
     p.add_argument('--rss-period', type=float, default=5.0, metavar='S', help='RSS sampling period (5 s)')

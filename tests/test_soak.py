@@ -55,9 +55,7 @@ def _intervals(events, start, stop):
 
 def test_churn_schedule_subscriber_every_5_s_hog_2_s_of_every_10_one_freeze():
     events = soak.churn_schedule(600.0, freeze_at=302.5)
-    subs = _intervals(events, 'sub_start', 'sub_stop')
-    assert [a for a, _ in subs] == pytest.approx([5.0 * k for k in range(120)])
-    assert all(b - a == pytest.approx(4.0) for a, b in subs)
+    assert [t for t, a in events if a == 'sub_start'] == pytest.approx([5.0 * k for k in range(120)])
     hogs = _intervals(events, 'hog_start', 'hog_stop')
     assert len(hogs) == 60
     for k, (a, b) in enumerate(hogs):  # on 2 s, inside cycle k
@@ -68,6 +66,14 @@ def test_churn_schedule_subscriber_every_5_s_hog_2_s_of_every_10_one_freeze():
     assert [t for t, a in events if a == 'freeze'] == [302.5]
     assert all(0.0 <= t < 600.0 for t, _ in events)
     assert [t for t, _ in events] == sorted(t for t, _ in events)
+
+
+def test_a_subscriber_is_stopped_only_after_it_received_or_gave_up():
+    due = soak.subscriber_due
+    assert not due(3.9, 0.0, 0.5) and due(4.0, 0.0, 0.5)   # 4 s life, receiving since 0.5 s
+    assert not due(10.0, 0.0, None)                         # still starting up on a loaded machine
+    assert not due(6.5, 0.0, 6.0) and due(7.0, 0.0, 6.0)    # late: it takes samples for 1 s first
+    assert due(30.0, 0.0, None)                             # never received: given up
 
 
 def test_default_freeze_falls_in_a_rest_in_the_middle_of_the_run():
