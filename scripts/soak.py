@@ -47,6 +47,7 @@ import math
 import os
 import queue
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -62,6 +63,7 @@ REPO = Path(__file__).resolve().parent.parent
 RATES = {'/joint_states': 400.0, '/fjm/sim/true_state': 400.0, '/fjm/motor_voltage': 400.0,
          '/fjm/controller_state': 400.0, '/fjm/disturbance_estimate': 400.0, '/fjm/reference': 100.0}
 DIAGNOSTICS_RATE = 1.0
+RSS_TARGET_MB = 5.0  # growth of a node's RSS over 10 min (issue 7)
 CONVERGED_AFTER = 10.0  # s: rests after the first case-1 cycle (d_hat has converged)
 SAMPLE_PERIOD = 0.0025  # s, the sim's /joint_states period
 NODES = ('sim', 'controller', 'setpoint', 'recorder')
@@ -288,17 +290,50 @@ def number(text):
 
 # -- reading the bag (one streaming pass) -----------------------------------------------------
 
+def cdr_header_stamp(raw: bytes) -> int | None:
+    """Header stamp (ns) of a serialised message that begins with std_msgs/Header; None unless little-endian CDR.
+
+    The first field after the 4-byte encapsulation header is ``stamp`` (int32 sec, uint32 nanosec).
+    """
+    if len(raw) < 12 or raw[1] != 1:  # encapsulation CDR_LE is 0x00 0x01
+        return None
+    sec, nsec = struct.unpack_from('<iI', raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def cdr_float64_tail(raw: bytes, n: int) -> tuple | None:
+    """The ``data`` of a serialised Float64MultiArray holding ``n`` values; None when it holds another number.
+
+    ``data`` is the message's last field: a uint32 count, padding to 8 bytes (relative to the
+    end of the encapsulation header), the float64 values. Reading it from the end skips the
+    layout, which is what makes the 400 Hz topics of a 10-min bag cheap to read.
+    """
+    p = len(raw) - 8 * n
+    if n <= 0 or p < 8 or raw[1] != 1 or (p - 4) % 8:
+        return None
+    for c in (p - 4, p - 8):  # the count right before the values, or before 4 bytes of padding
+        if struct.unpack_from('<I', raw, c)[0] == n:
+            return struct.unpack_from(f'<{n}d', raw, p)
+    return None
+
+
 def scan_bag(path: str | Path) -> dict:
-    """What the soak needs of a bag, without keeping the messages.
+    """What the soak needs of a bag, in one pass, without keeping the messages.
+
+    The 400 Hz topics are read where their fields sit (:func:`cdr_header_stamp`,
+    :func:`cdr_float64_tail`; the first message of each is deserialised for its labels, and any
+    message that does not fit is deserialised); a streamed reference is deserialised only when
+    its bytes after the stamp change; the rest through rosbags.
 
     Returns
     -------
     dict
         ``counts`` (all messages by topic), ``t`` / data arrays per topic as lists:
-        ``js_stamp``, ``js_rx`` (ns), ``js_x1``; ``ts_rx``, ``ts_x1``, ``ts_d`` (true state);
-        ``ref_rx``, ``ref_x`` (one-point references); ``cs_rx``, ``cs_fault``, ``cs_enabled``;
-        ``diag``: status name -> list of ``(rx_ns, stamp_ns, level, message, values dict)``;
-        ``rx``: topic -> receive times (ns) of the topics without data columns.
+        ``js_stamp``, ``js_rx`` (ns), ``js_x1`` (NaN when the bag has the true state);
+        ``ts_rx``, ``ts_x1``, ``ts_d`` (true state); ``ref_rx``, ``ref_x`` (one-point
+        references); ``cs_rx``, ``cs_fault``, ``cs_enabled``; ``diag``: status name -> list of
+        ``(rx_ns, stamp_ns, level, message, values dict)``; ``rx``: topic -> receive times (ns)
+        of the topics without data columns.
     """
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -308,48 +343,58 @@ def scan_bag(path: str | Path) -> dict:
     out: dict = {'counts': {}, 'js_stamp': [], 'js_rx': [], 'js_x1': [], 'ts_rx': [], 'ts_x1': [], 'ts_d': [],
                  'ref_rx': [], 'ref_x': [], 'cs_rx': [], 'cs_fault': [], 'cs_enabled': [],
                  'diag': {}, 'rx': {}}
+    # Float64MultiArray topic -> (its labels, the columns wanted, their defaults)
+    arrays = {'/fjm/sim/true_state': (('ts_x1', 'x1', math.nan), ('ts_d', 'd', math.nan)),
+              '/fjm/controller_state': (('cs_fault', 'fault', 0.0), ('cs_enabled', 'enabled', 1.0))}
     labels: dict[str, list] = {}
+    ref_tail, ref_x = None, None
     with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         for conn in reader.connections:
             out['counts'][conn.topic] = out['counts'].get(conn.topic, 0) + conn.msgcount
+        need_js_x1 = not any(c.topic == '/fjm/sim/true_state' for c in reader.connections)
         for conn, t_ns, raw in reader.messages():
             topic = conn.topic
-            if topic in ('/fjm/motor_voltage', '/fjm/disturbance_estimate'):
-                out['rx'].setdefault(topic, []).append(t_ns)  # counted, not deserialised
-                continue
-            msg = reader.deserialize(raw, conn.msgtype)
             if topic == '/joint_states':
-                out['js_stamp'].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                stamp = cdr_header_stamp(raw)
+                x1 = math.nan
+                if stamp is None or need_js_x1:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    names = list(msg.name)
+                    x1 = float(msg.position[names.index('link_joint')]) if 'link_joint' in names else math.nan
+                out['js_stamp'].append(stamp)
                 out['js_rx'].append(t_ns)
-                names = list(msg.name)
-                out['js_x1'].append(float(msg.position[names.index('link_joint')]) if 'link_joint' in names
-                                    else math.nan)
-            elif topic in ('/fjm/sim/true_state', '/fjm/controller_state'):
+                out['js_x1'].append(x1)
+            elif topic in arrays:
                 lab = labels.get(topic)
-                if lab is None or len(lab) != len(msg.data):
+                data = cdr_float64_tail(raw, len(lab)) if lab else None
+                if data is None:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    data = list(msg.data)
                     lab = labels[topic] = multiarray_labels(msg)
-                row = dict(zip(lab, msg.data))
-                if topic == '/fjm/sim/true_state':
-                    out['ts_rx'].append(t_ns)
-                    out['ts_x1'].append(float(row.get('x1', math.nan)))
-                    out['ts_d'].append(float(row.get('d', math.nan)))
-                else:
-                    out['cs_rx'].append(t_ns)
-                    out['cs_fault'].append(float(row.get('fault', 0.0)))
-                    out['cs_enabled'].append(float(row.get('enabled', 1.0)))
+                row = dict(zip(lab, data))
+                out['ts_rx' if topic == '/fjm/sim/true_state' else 'cs_rx'].append(t_ns)
+                for column, name, default in arrays[topic]:
+                    out[column].append(float(row.get(name, default)))
             elif topic == '/fjm/reference':
-                if len(msg.points) == 1 and len(msg.points[0].positions):
-                    names = list(msg.joint_names)
-                    j = names.index('link_joint') if 'link_joint' in names else 0
+                if raw[12:] != ref_tail:  # the same bytes after the stamp: the same sample
+                    ref_tail, ref_x = raw[12:], None
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    if len(msg.points) == 1 and len(msg.points[0].positions):
+                        names = list(msg.joint_names)
+                        j = names.index('link_joint') if 'link_joint' in names else 0
+                        ref_x = float(msg.points[0].positions[j])
+                if ref_x is not None:
                     out['ref_rx'].append(t_ns)
-                    out['ref_x'].append(float(msg.points[0].positions[j]))
+                    out['ref_x'].append(ref_x)
             elif topic == '/diagnostics':
+                msg = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 for st in msg.status:
                     out['diag'].setdefault(st.name, []).append(
                         (t_ns, stamp, int(st.level[0] if isinstance(st.level, (bytes, bytearray)) else st.level),
                          st.message, {kv.key: kv.value for kv in st.values}))
-            else:
+            else:  # counted only
                 out['rx'].setdefault(topic, []).append(t_ns)
     return out
 
@@ -796,7 +841,7 @@ def print_report(info: dict, res: dict) -> None:
     for err in info.get('runner_errors') or ():
         p(f'  fjm-run error: {err}')
     ch = info['churn']
-    subs = ch['subscribers']
+    subs = ch.get('subscribers', [])
     ready = sorted(r['ready_after_s'] for r in subs if r['ready_after_s'] is not None)
     lives = sorted(r['life_s'] for r in subs)
     got = [r['received'] for r in subs if r['received']]
@@ -839,9 +884,11 @@ def print_report(info: dict, res: dict) -> None:
     p('RSS of the nodes (VmRSS, first sample once the run began):')
     for name, s in info['rss'].items():
         if s.get('samples'):
+            mb = s['growth_MiB'] * 1.048576
             p(f'  {name:10s} pid {s["pid"]:>7}  {s["first_MiB"]:7.1f} -> {s["last_MiB"]:7.1f} MiB '
-              f'(max {s["max_MiB"]:.1f}) over {s["span_s"]:.0f} s: growth {s["growth_MiB"]:+.2f} MiB '
-              f'({s["samples"]} samples)')
+              f'(max {s["max_MiB"]:.1f}) over {s["span_s"]:.0f} s: growth {s["growth_MiB"]:+.2f} MiB = {mb:+.2f} MB '
+              f'({s["samples"]} samples; target < {RSS_TARGET_MB:g} MB in 10 min: '
+              f'{"met" if mb < RSS_TARGET_MB else "MISSED"})')
         else:
             p(f'  {name:10s} no samples')
     p(f'bag message counts over the run window ({res["window_s"]:.1f} s, first to last /fjm/reference):')

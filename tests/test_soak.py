@@ -242,3 +242,17 @@ def test_the_bag_gives_faults_lost_samples_rest_error_and_counts(tmp_path):
     assert rows['/joint_states']['count'] == int(SECONDS * RATE) - 27 - 4  # the last ones after the last reference
     diag = {r['topic']: r for r in res['diagnostics_counts']}
     assert diag['sim']['count'] == 12 and diag['controller']['count'] == 12 and diag['recorder']['count'] == 0
+
+
+@pytest.mark.parametrize('labels', ['x1', 'x1,x2', 't,x1,x2,x3,x4,u_applied,d', 'a' * 13 + ',b,c'])
+def test_the_fast_readers_agree_with_rosbags_deserialisation(labels):
+    names = labels.split(',')
+    msg = _labelled({n: 0.5 + i for i, n in enumerate(names)})
+    raw = TS.serialize_cdr(msg, 'std_msgs/msg/Float64MultiArray')
+    assert soak.cdr_float64_tail(raw, len(names)) == tuple(TS.deserialize_cdr(raw, 'std_msgs/msg/Float64MultiArray')
+                                                           .data)
+    assert soak.cdr_float64_tail(raw, len(names) + 1) is None  # another layout: left to rosbags
+    js = M['sensor_msgs/msg/JointState'](
+        header=M['std_msgs/msg/Header'](stamp=_time(T0 + 123_456_789), frame_id=labels),
+        name=['link_joint'], position=np.array([1.0]), velocity=np.array([0.0]), effort=np.array([], dtype=float))
+    assert soak.cdr_header_stamp(TS.serialize_cdr(js, 'sensor_msgs/msg/JointState')) == T0 + 123_456_789
