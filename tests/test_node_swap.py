@@ -11,6 +11,7 @@ import math
 import threading
 import time
 
+import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
@@ -48,13 +49,21 @@ class ProbePlant:
 
     def _on_u(self, msg: Float64) -> None:
         self.u = msg.data
+        self.t_u = time.monotonic()
         self.voltages += 1
 
     def _tick(self) -> None:
         now = time.monotonic()
-        dt, self._last = now - self._last, now
+        t0, self._last = self._last, now
+        # over the wall time since the last tick, however late (this process may be starved), and
+        # as the sim and the MCU: the last command until 50 ms after its receipt, then 0 V
+        t_off = getattr(self, 't_u', now) + 0.05
         with self.lock:
-            x = self.plant.step(self.u, min(dt, 0.05))
+            for a, b, u in ((t0, min(now, t_off), self.u), (max(t0, t_off), now, 0.0)):
+                if b > a:
+                    self.plant.substeps = max(1, math.ceil((b - a) / 0.00025))
+                    x = self.plant.step(u, b - a)
+            x = self.plant.x
             self.history.append((now, x[0]))
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link.measure(x[0]),
                                     self.motor.measure(x[2]), 0.0, 0.0, self._msg)
@@ -71,7 +80,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         diag = probe.subscribe('/diagnostics', DiagnosticArray)
-        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        "the controller to answer the probe's /joint_states")
         wait_until_driving(probe, state)
         pt = JointTrajectoryPoint(positions=[target])
@@ -90,9 +99,12 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     # the link reached the setpoint and stays there (the shaper plans a 0.5 s move)
     worst = max(rows, key=lambda r: r[1]['period'])
     sat = [t - t_sent for t, r in rows if r['saturated']]
+    counters = [{kv.key: kv.value for kv in st.values} for m in diag.messages() for st in m.status
+                if st.name == 'synergetic']
     why = (f'link at {last[-1]:.4f} rad, setpoint {target} rad; longest tick period '
            f'{worst[1]["period"] * 1e3:.1f} ms at {worst[0] - t_sent:.3f} s, first saturation at '
-           f'{sat[0] if sat else None} s')
+           f'{sat[0] if sat else None} s; controller {counters[-1] if counters else None}; faults '
+           f'{sorted({(round(t - t_sent, 3), r["fault"]) for t, r in rows if r["fault"]})[:5]}')
     assert max(abs(x - target) for x in last) < 0.01, why
     # on a steady 400 Hz stream nearly every tick finds its sample: a tick waits for a late
     # one (held) only now and then, instead of every step waiting for the next sample
@@ -100,7 +112,9 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
                 if st.name == 'synergetic']
     assert counters, 'no /diagnostics from the controller'
     ticks, held = int(counters[-1]['ticks']), int(counters[-1]['held_ticks'])
-    assert ticks > 800 and held < 0.05 * ticks, counters[-1]
+    # (a loaded machine delays the stream now and then: 8 % held seen beside four busy processes;
+    # a hold that made every step wait would hold every other tick or more)
+    assert ticks > 800 and held < 0.25 * ticks, counters[-1]
 
 
 def _state(rec, since):
@@ -115,14 +129,14 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     with Probe('ref_probe') as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 30,
+        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
         # one point with a velocity: a stream sample, held and extrapolated as p + v tau
         pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
         t_sent = time.monotonic()
-        time.sleep(1.6)
+        probe.sleep(2.6)
         ramp = [(t - t_sent, s) for t, s in _state(state, t_sent)]
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
         pts = [JointTrajectoryPoint(positions=[0.4]), JointTrajectoryPoint(positions=[0.6])]
@@ -141,8 +155,11 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     assert len(late) > 100
     for s in late:
         assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9)
-    elapsed = sum(s['period'] for s in late[1:])
-    assert late[-1]['x_ref'] - late[0]['x_ref'] == pytest.approx(0.2 * elapsed, rel=0.01)
+    # x_ref grows at 0.2 rad/s of the controller's clock: the slope of x_ref over the messages'
+    # receipt times (a fit: the delivery jitter of single messages averages out over 1.7 s)
+    t_rx = np.array([t for t, s in ramp if t > 0.9])
+    x_ref = np.array([s['x_ref'] for t, s in ramp if t > 0.9])
+    assert np.polyfit(t_rx, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
     # and it starts from the sample's position, 0.1 rad, at its receipt (delivery took ~ms)
     tau, s = [(tau, s) for tau, s in ramp if tau > 0.9][0]
     assert s['x_ref'] == pytest.approx(0.1 + 0.2 * tau, abs=0.01)
