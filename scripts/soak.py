@@ -56,6 +56,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from fjm_controller.supervisor import FAULT_CODES, OTHER_FAULT
+
 REPO = Path(__file__).resolve().parent.parent
 
 #: Nominal rates (Hz) of the recorded topics: sim and controller at 400 Hz (control_period
@@ -69,12 +71,12 @@ SAMPLE_PERIOD = 0.0025  # s, the sim's /joint_states period
 NODES = ('sim', 'controller', 'setpoint', 'recorder')
 #: /diagnostics status names of the nodes (node names; the recorder's fixed name).
 STATUS_NAMES = {'sim': 'sim', 'controller': 'synergetic', 'setpoint': 'setpoint', 'recorder': 'fjm_recorder'}
-#: Codes of the controller_state ``fault`` field (controller_node.FAULT_CODES; 7, 8 with the fault policy).
-FAULT_NAMES = {1: 'stale_joint_states', 2: 'nan_measurement', 3: 'nan_reference', 4: 'nan_output', 5: 'bad_dt',
-               6: 'other', 7: 'limit', 8: 'repeated_transients'}
+#: Names of the controller_state ``fault`` codes.
+FAULT_NAMES = {code: name for name, code in FAULT_CODES.items() if code} | {OTHER_FAULT: 'other'}
 #: Counters of the controller's /diagnostics the soak prints (missing ones print as n/a).
-CONTROLLER_KEYS = ('state', 'fault', 'faults', 'transients', 'recoveries', 'held_ticks', 'predicted_ticks',
-                   'stale_events', 'late_ticks', 'ticks', 'samples', 'reference_clamps')
+CONTROLLER_KEYS = ('state', 'fault', 'fault_policy', 'faults', 'transients', 'recoveries', 'latched_faults',
+                   'held_ticks', 'predicted_ticks', 'stale_events', 'late_ticks', 'ticks', 'samples',
+                   'implausible_samples', 'reference_clamps')
 
 
 # -- the scenario and the churn schedule (pure) -----------------------------------------------
