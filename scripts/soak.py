@@ -332,21 +332,22 @@ def scan_bag(path: str | Path) -> dict:
     dict
         ``counts`` (all messages by topic), ``t`` / data arrays per topic as lists:
         ``js_stamp``, ``js_rx`` (ns), ``js_x1`` (NaN when the bag has the true state);
-        ``ts_rx``, ``ts_x1``, ``ts_d`` (true state); ``ref_rx``, ``ref_x`` (one-point
-        references); ``cs_rx``, ``cs_fault``, ``cs_enabled``; ``diag``: status name -> list of
-        ``(rx_ns, stamp_ns, level, message, values dict)``; ``rx``: topic -> receive times (ns)
-        of the topics without data columns.
+        ``ts_rx``, ``ts_t`` (sim time, s), ``ts_x1``, ``ts_d`` (true state); ``ref_rx``,
+        ``ref_stamp``, ``ref_x`` (one-point references); ``cs_rx``, ``cs_fault``, ``cs_enabled``;
+        ``diag``: status name -> list of ``(rx_ns, stamp_ns, level, message, values dict)``;
+        ``rx``: topic -> receive times (ns) of the topics without data columns.
     """
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     from fjm_controller.report import multiarray_labels
 
-    out: dict = {'counts': {}, 'js_stamp': [], 'js_rx': [], 'js_x1': [], 'ts_rx': [], 'ts_x1': [], 'ts_d': [],
-                 'ref_rx': [], 'ref_x': [], 'cs_rx': [], 'cs_fault': [], 'cs_enabled': [],
+    out: dict = {'counts': {}, 'js_stamp': [], 'js_rx': [], 'js_x1': [], 'ts_rx': [], 'ts_t': [], 'ts_x1': [],
+                 'ts_d': [], 'ref_rx': [], 'ref_stamp': [], 'ref_x': [], 'cs_rx': [], 'cs_fault': [], 'cs_enabled': [],
                  'diag': {}, 'rx': {}}
     # Float64MultiArray topic -> (its labels, the columns wanted, their defaults)
-    arrays = {'/fjm/sim/true_state': (('ts_x1', 'x1', math.nan), ('ts_d', 'd', math.nan)),
+    arrays = {'/fjm/sim/true_state': (('ts_t', 't', math.nan), ('ts_x1', 'x1', math.nan),
+                                      ('ts_d', 'd', math.nan)),
               '/fjm/controller_state': (('cs_fault', 'fault', 0.0), ('cs_enabled', 'enabled', 1.0))}
     labels: dict[str, list] = {}
     ref_tail, ref_x = None, None
@@ -388,6 +389,7 @@ def scan_bag(path: str | Path) -> dict:
                         ref_x = float(msg.points[0].positions[j])
                 if ref_x is not None:
                     out['ref_rx'].append(t_ns)
+                    out['ref_stamp'].append(cdr_header_stamp(raw) or t_ns)  # the sample's instant
                     out['ref_x'].append(ref_x)
             elif topic == '/diagnostics':
                 msg = reader.deserialize(raw, conn.msgtype)
@@ -417,6 +419,44 @@ def fault_episodes(rx_ns: Sequence[int], codes: Sequence[float], t0_ns: int = 0)
     if start is not None:
         out.append(((start - t0_ns) * 1e-9, (last - start) * 1e-9, code))
     return out
+
+
+def sim_clock_offsets(entries: list, window: int = 5) -> tuple | None:
+    """How to put the sim's time on the wall clock, from its /diagnostics: ``(sim_time s, offset ns)`` arrays.
+
+    Each status says the sim time of its newest sample (``sim_time``) and is stamped (wall
+    clock) a little after that sample was published, later on a busy machine, never earlier.
+    The offset ``stamp - sim_time`` is taken as the smallest one among ``window`` neighbouring
+    statuses; it changes only where the sim did not integrate a gap (a stall of more than 1 s).
+    Statuses from before the sim started (sim_time 0) are left out. None without ``sim_time``.
+    """
+    import numpy as np
+    tau, off = [], []
+    for _, stamp, _, _, values in entries:
+        try:
+            t = float(values['sim_time'])
+        except (KeyError, ValueError):
+            continue
+        if t > 0.0:
+            tau.append(t)
+            off.append(stamp - int(round(t * 1e9)))
+    if not tau:
+        return None
+    off = np.asarray(off, dtype=np.int64)
+    half = window // 2
+    smooth = np.array([off[max(0, i - half):i + half + 1].min() for i in range(off.size)], dtype=np.int64)
+    return np.asarray(tau), smooth
+
+
+def sim_to_wall(sim_t, offsets: tuple):
+    """Wall times (ns, float) of sim times (s) with the offset of the nearest /diagnostics status."""
+    import numpy as np
+    tau, off = offsets
+    sim_t = np.asarray(sim_t, dtype=float)
+    i = np.clip(np.searchsorted(tau, sim_t), 0, tau.size - 1)
+    j = np.clip(i - 1, 0, tau.size - 1)
+    nearest = np.where(np.abs(tau[j] - sim_t) < np.abs(tau[i] - sim_t), j, i)
+    return sim_t * 1e9 + off[nearest]
 
 
 def _counter_rate(entries: list, key: str) -> float | None:
@@ -495,19 +535,25 @@ def analyse(scan: dict, settle: float, freeze_wall: Sequence[float] = ()) -> dic
             lost['controller_took'] = ctl_rate / sim_rate
     res['joint_states'] = lost
 
-    # max |e| at rest between moves: the sim's true link angle, else the encoder's
-    changes = step_changes([(t - t0) * 1e-9 for t in scan['ref_rx']], scan['ref_x'])
-    windows = rest_windows(changes, window, settle)
-    if scan['ts_rx']:
-        t_x, x, src = scan['ts_rx'], scan['ts_x1'], '/fjm/sim/true_state'
+    # max |e| at rest between moves, on publication times (a recorder that lags on a loaded machine
+    # receives a step late, and the link would seem to leave its rest before the step): steps at the
+    # references' stamps, the sim's true link angle at its sim time on the stamps' clock, else the
+    # encoder's angle at the /joint_states stamps
+    t0s = scan['ref_stamp'][0]
+    changes = step_changes([(t - t0s) * 1e-9 for t in scan['ref_stamp']], scan['ref_x'])
+    windows = rest_windows(changes, (scan['ref_stamp'][-1] - t0s) * 1e-9, settle)
+    offsets = sim_clock_offsets(sim)
+    if scan['ts_rx'] and offsets is not None:
+        t_rel = (sim_to_wall(scan['ts_t'], offsets) - t0s) * 1e-9
+        x, src = scan['ts_x1'], '/fjm/sim/true_state'
     else:
-        t_x, x, src = scan['js_stamp'], scan['js_x1'], '/joint_states'
-    t_rel = (np.asarray(t_x, dtype=np.int64) - t0) * 1e-9
-    freeze_rel = [w - t0 * 1e-9 for w in freeze_wall]
+        t_rel = (np.asarray(scan['js_stamp'], dtype=np.int64) - t0s) * 1e-9
+        x, src = scan['js_x1'], '/joint_states'
+    freeze_rel = [w - t0s * 1e-9 for w in freeze_wall]
     # fjm-run switches d on when it sees the first reference: a step of d in a rest is no soak effect
     d = np.asarray(scan['ts_d'], dtype=float)
     on = np.flatnonzero(np.abs(np.nan_to_num(d)) > 0)
-    res['d_on_at_s'] = float(t_rel[on[0]]) if on.size and scan['ts_rx'] else None
+    res['d_on_at_s'] = float(t_rel[on[0]]) if on.size and src == '/fjm/sim/true_state' else None
     events = freeze_rel + ([res['d_on_at_s']] if res['d_on_at_s'] is not None else [])
     res['rest'] = max_error_at_rest(t_rel, x, windows, exclude=events, margin=settle)
     # d_hat converges with a time constant of about 2.5 s: the rests of the first case-1 cycle show it
@@ -743,40 +789,56 @@ def run_soak(args: argparse.Namespace) -> tuple[int, dict]:
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     runner = None
-    lines: queue.Queue = queue.Queue()
+    info['failed_starts'] = []
     try:
-        runner = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True, start_new_session=True)
-        threading.Thread(target=_reader, args=(runner.stdout, lines, out / 'fjm-run.log'), daemon=True).start()
-        t_start = None
-        next_rss = 0.0
-        pending = list(events)
-        while runner.poll() is None and not interrupted:
-            try:
-                line = lines.get(timeout=0.02)
-            except queue.Empty:
-                line = ''
-            if t_start is None:
-                if line.startswith('fjm-run: running'):
-                    t_start = time.monotonic()
-                    info['run_started_wall'] = time.time()
-                continue
-            now = time.monotonic() - t_start
-            pids = _pids(out)
-            for pid in pids.values():
-                if pid not in starts:
-                    starts[pid] = process_start_time(pid)
-            while pending and pending[0][0] <= now:
-                _, action = pending.pop(0)
-                getattr(churn, action)(pids)
-            churn.poll()
-            if now >= next_rss and now <= args.duration:
-                for name in NODES:
-                    pid = pids.get(name)
-                    if pid is not None:
-                        rss.setdefault(name, RssTrack(pid)).add(now, read_rss_kib(pid))
-                next_rss = now + args.rss_period if now + args.rss_period < args.duration - 0.5 \
-                    else args.duration - 0.3  # the last sample just before fjm-run stops the nodes
+        for attempt in range(args.start_retries + 1):
+            runner = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            lines: queue.Queue = queue.Queue()
+            threading.Thread(target=_reader, args=(runner.stdout, lines, out / 'fjm-run.log'), daemon=True).start()
+            t_start = None
+            next_rss = 0.0
+            pending = list(events)
+            while runner.poll() is None and not interrupted:
+                try:
+                    line = lines.get(timeout=0.02)
+                except queue.Empty:
+                    line = ''
+                pids = _pids(out)
+                for pid in pids.values():
+                    if pid not in starts:
+                        starts[pid] = process_start_time(pid)
+                if t_start is None:
+                    if line.startswith('fjm-run: running'):
+                        t_start = time.monotonic()
+                        info['run_started_wall'] = time.time()
+                    continue
+                now = time.monotonic() - t_start
+                while pending and pending[0][0] <= now:
+                    _, action = pending.pop(0)
+                    getattr(churn, action)(pids)
+                churn.poll()
+                if now >= next_rss and now <= args.duration:
+                    for name in NODES:
+                        pid = pids.get(name)
+                        if pid is not None:
+                            rss.setdefault(name, RssTrack(pid)).add(now, read_rss_kib(pid))
+                    next_rss = now + args.rss_period if now + args.rss_period < args.duration - 0.5 \
+                        else args.duration - 0.3  # the last sample just before fjm-run stops the nodes
+            if t_start is not None or interrupted:
+                break
+            # the stack did not come up (a loaded machine): keep what fjm-run said, and try again
+            runner.wait()
+            _reap_nodes(out, starts)
+            kept = out / f'failed-start-{attempt + 1}'
+            kept.mkdir(exist_ok=True)
+            for name in ('logs', 'run.json', 'fjm-run.log'):
+                if (out / name).exists():
+                    os.replace(out / name, kept / name)
+            errors = [ln.strip() for ln in (kept / 'fjm-run.log').read_text().splitlines() if 'error' in ln] \
+                if (kept / 'fjm-run.log').exists() else []
+            info['failed_starts'].append({'exit': runner.returncode, 'errors': errors, 'kept': str(kept)})
+            print(f'soak: the stack did not come up (attempt {attempt + 1}): {"; ".join(errors)}', flush=True)
     finally:
         churn.close()
         if runner is not None:
@@ -842,6 +904,9 @@ def print_report(info: dict, res: dict) -> None:
       f'after {"/".join(f"{v:.1f}" for v in info.get("load_after", ()))}')
     for err in info.get('runner_errors') or ():
         p(f'  fjm-run error: {err}')
+    for k, fs in enumerate(info.get('failed_starts') or (), 1):
+        p(f'  start {k} failed (fjm-run exit {fs["exit"]}): {"; ".join(fs["errors"]) or "no error line"}; '
+          f'its logs: {fs["kept"]}')
     ch = info['churn']
     subs = ch.get('subscribers', [])
     ready = sorted(r['ready_after_s'] for r in subs if r['ready_after_s'] is not None)
@@ -914,6 +979,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--settle', type=float, default=1.5, metavar='S',
                    help='a rest begins this long after a step (default 1.5 s)')
     p.add_argument('--rss-period', type=float, default=5.0, metavar='S', help='RSS sampling period (5 s)')
+    p.add_argument('--start-retries', type=int, default=2, metavar='N',
+                   help='run fjm-run again up to N times when the stack does not come up (default 2; each '
+                        'failed start is kept in OUT/failed-start-K and printed)')
     p.add_argument('--analyse', metavar='OUT', default=None,
                    help='only read OUT/bag and OUT/soak.json of an earlier soak and print the numbers')
     p.add_argument('--subscriber', metavar='TOPIC', default=None, help=argparse.SUPPRESS)

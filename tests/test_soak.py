@@ -209,7 +209,9 @@ def _soak_bag(path: Path) -> None:
             if k % 4 == 0:
                 put('/fjm/reference', ns + 50_000, _reference(ns, sp))
             if k % RATE == 0:
-                put('/diagnostics', ns + 300_000, _diag(ns, 'sim', {'samples': published, 'missed_samples': missed}))
+                late = (k // 400) % 3 * 500_000  # the sim's status is stamped up to 1 ms late
+                put('/diagnostics', ns + 300_000, _diag(ns + late, 'sim', {
+                    'samples': published, 'missed_samples': missed, 'sim_time': t}))
                 put('/diagnostics', ns + 300_000, _diag(ns, 'synergetic', {
                     'faults': 1 if t > 8 else 0, 'held_ticks': k // 100, 'predicted_ticks': 3,
                     'state': 'running', 'samples': published - (k // 1000)}))
