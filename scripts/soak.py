@@ -207,24 +207,25 @@ def missing_samples(stamps_ns: Sequence[int], period_s: float = SAMPLE_PERIOD) -
     return sum(max(0, int(round((b - a) / period_ns)) - 1) for a, b in zip(s, s[1:]))
 
 
-def step_changes(times: Sequence[float], values: Sequence[float]) -> list[tuple[float, float]]:
-    """``(t, value)`` of every change of a piecewise-constant signal (the first sample counts as one)."""
-    out: list[tuple[float, float]] = []
+def step_runs(times: Sequence[float], values: Sequence[float]) -> list[tuple[float, float, float]]:
+    """``(first, last, value)``: the first and last time of each run of one value of a piecewise-constant signal."""
+    out: list[list[float]] = []
     for t, v in zip(times, values):
-        if not out or v != out[-1][1]:
-            out.append((float(t), float(v)))
-    return out
+        if out and v == out[-1][2]:
+            out[-1][1] = float(t)
+        else:
+            out.append([float(t), float(t), float(v)])
+    return [tuple(r) for r in out]
 
 
-def rest_windows(changes: Sequence[tuple[float, float]], end: float,
-                 settle: float = 1.5) -> list[tuple[float, float, float]]:
-    """``(start, stop, setpoint)``: from ``settle`` s after each step to the next step (the last: to ``end``)."""
-    out = []
-    for i, (t, v) in enumerate(changes):
-        stop = changes[i + 1][0] if i + 1 < len(changes) else end
-        if t + settle < stop:
-            out.append((t + settle, stop, v))
-    return out
+def rest_windows(runs: Sequence[tuple[float, float, float]], settle: float = 1.5) -> list[tuple[float, float, float]]:
+    """``(start, stop, setpoint)``: from ``settle`` s after each step to the last sample before the next one.
+
+    From the runs of :func:`step_runs` of the recorded setpoint: a bag that lost messages around a
+    step moves the first and last recorded sample of a value inwards, never outwards, so a window
+    never takes in a move.
+    """
+    return [(a + settle, b, v) for a, b, v in runs if a + settle < b]
 
 
 def max_error_at_rest(t: Sequence[float], x: Sequence[float], windows: Sequence[tuple[float, float, float]],
@@ -540,8 +541,8 @@ def analyse(scan: dict, settle: float, freeze_wall: Sequence[float] = ()) -> dic
     # references' stamps, the sim's true link angle at its sim time on the stamps' clock, else the
     # encoder's angle at the /joint_states stamps
     t0s = scan['ref_stamp'][0]
-    changes = step_changes([(t - t0s) * 1e-9 for t in scan['ref_stamp']], scan['ref_x'])
-    windows = rest_windows(changes, (scan['ref_stamp'][-1] - t0s) * 1e-9, settle)
+    changes = step_runs([(t - t0s) * 1e-9 for t in scan['ref_stamp']], scan['ref_x'])
+    windows = rest_windows(changes, settle)
     offsets = sim_clock_offsets(sim)
     if scan['ts_rx'] and offsets is not None:
         t_rel = (sim_to_wall(scan['ts_t'], offsets) - t0s) * 1e-9
@@ -832,7 +833,7 @@ def run_soak(args: argparse.Namespace) -> tuple[int, dict]:
             _reap_nodes(out, starts)
             kept = out / f'failed-start-{attempt + 1}'
             kept.mkdir(exist_ok=True)
-            for name in ('logs', 'run.json', 'fjm-run.log'):
+            for name in ('logs', 'bag', 'run.json', 'fjm-run.log'):
                 if (out / name).exists():
                     os.replace(out / name, kept / name)
             errors = [ln.strip() for ln in (kept / 'fjm-run.log').read_text().splitlines() if 'error' in ln] \

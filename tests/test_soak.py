@@ -127,10 +127,13 @@ def test_max_error_at_rest_ignores_the_moves_and_names_the_worst_rest():
     x[(t % 5) < 1.0] = 0.0  # large errors while moving: not at rest
     x[np.argmin(np.abs(t - 12.0))] = HALF_PI + 3e-3  # one spike in the third rest
     x[np.argmin(np.abs(t - 17.0))] = -HALF_PI + 2e-3  # and one in the fourth
-    changes = soak.step_changes(t[::4], sp[::4])
-    assert [c[0] for c in changes] == pytest.approx([0.0, 5.0, 10.0, 15.0])
-    windows = soak.rest_windows(changes, 20.0, settle=1.5)
-    assert [v for a, b, _ in windows for v in (a, b)] == pytest.approx([1.5, 5.0, 6.5, 10.0, 11.5, 15.0, 16.5, 20.0])
+    runs = soak.step_runs(t[::4], sp[::4])  # the setpoint at 100 Hz
+    assert [r[0] for r in runs] == pytest.approx([0.0, 5.0, 10.0, 15.0])
+    assert [r[1] for r in runs] == pytest.approx([4.99, 9.99, 14.99, 19.99])
+    windows = soak.rest_windows(runs, settle=1.5)
+    assert [v for a, b, _ in windows for v in (a, b)] == pytest.approx([1.5, 4.99, 6.5, 9.99, 11.5, 14.99, 16.5, 19.99])
+    lossy = soak.step_runs(np.delete(t[::4], np.s_[490:530]), np.delete(sp[::4], np.s_[490:530]))
+    assert soak.rest_windows(lossy)[0][1] < 4.95 and soak.rest_windows(lossy)[1][0] > 6.5  # inwards only
     r = soak.max_error_at_rest(t, x, windows)
     assert r['max'] == pytest.approx(3e-3) and r['t_max'] == pytest.approx(12.0)
     assert r['per_window'] == pytest.approx([1e-4, 1e-4, 3e-3, 2e-3])
