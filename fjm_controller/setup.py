@@ -29,6 +29,7 @@ setup(
             'fjm-record = fjm_controller.recorder:main',
             'fjm-report = fjm_controller.report:main',
             'fjm-run = fjm_controller.runner:main',
+            'fjm-composed = fjm_controller.composed:main',
         ],
     },
 )
