@@ -15,10 +15,11 @@ setpoint under d = 50 N*m (so the law works every tick):
 * **latency** from the ``/joint_states`` header stamp to the receipt of ``/fjm/motor_voltage``
   where the plant gets it. Separate: by a probe in this (another) process, p50 / p99 / max, as
   the sim process receives it. Composed: by the sim node itself in the composed process
-  (``fjm-composed --latency-log``); the probe's figure, one DDS hop further, is printed too. The controller echoes the stamp of the sample each
-  tick used (``sample_stamp`` in ``/fjm/controller_state``, published right after the voltage
-  of the same tick); each voltage message is paired with the next state message. Stamps and
-  receipt times are both the system clock of this host.
+  (``fjm-composed --latency-log``); the probe's figure, one DDS hop further, is printed too.
+  The controller echoes the stamp of the sample each tick used (``sample_stamp`` in
+  ``/fjm/controller_state``, published right after the voltage of the same tick); each voltage
+  message is paired with the next state message. Stamps and receipt times are both the system
+  clock of this host.
 * **CPU %** of each node process (utime + stime from ``/proc/<pid>/stat`` over the window;
   100 % = one core).
 * the **platform floor**: the wake-up jitter of a bare Python loop sleeping to absolute

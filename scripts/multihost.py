@@ -18,7 +18,7 @@ What it builds (as root; everything is removed at the end, even on failure or Ct
   one kernel and /dev/shm, so Fast DDS would otherwise pass the samples through shared memory
   and bypass the link under test (on real separate hosts SHM is never used between them).
 
-Faults (``--fault``), started ``--fault-at`` s after the first reference:
+Faults (``--fault KIND@T ...``), each started T s after the first reference:
 
 * ``rig-partition``: the rig's switch port is detached from the bridge for ``--fault-length``
   (0.3 s): the rig and the other hosts no longer hear each other; then re-attached.
@@ -262,6 +262,27 @@ def relay_main(argv) -> int:
 
 # --- the processes -------------------------------------------------------------------------------
 
+#: Fast DDS profile of every node here: UDPv4 only, with socket buffers of ``{size}`` bytes.
+FASTDDS_PROFILE = '''<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>fjm_udp</transport_id>
+      <type>UDPv4</type>
+      <sendBufferSize>{size}</sendBufferSize>
+      <receiveBufferSize>{size}</receiveBufferSize>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="fjm_multihost" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>fjm_udp</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+'''
+
+
 class Host:
     """The processes of one host, each ``ip netns exec NS ...`` in its own process group."""
 
@@ -352,6 +373,33 @@ while not stop:
 '''
 
 
+RIG_PROBE = r'''
+import json, signal, sys, time
+import rclpy
+from rclpy.qos import QoSProfile, HistoryPolicy, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64, Float64MultiArray
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node('fjm_rig_probe')
+latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+rec = {'u': [], 'cs': [], 'ts': []}
+node.create_subscription(Float64, '/fjm/motor_voltage', lambda m: rec['u'].append(time.time()), latest)
+node.create_subscription(Float64MultiArray, '/fjm/controller_state',
+                         lambda m: rec['cs'].append((time.time(), m.data[16], m.data[17], m.data[18])), deep)
+node.create_subscription(Float64MultiArray, '/fjm/sim/true_state',
+                         lambda m: rec['ts'].append((time.time(), m.data[5])), deep)
+from rclpy.experimental import EventsExecutor
+ex = EventsExecutor(); ex.add_node(node)
+stop = []
+signal.signal(signal.SIGINT, lambda *_: stop.append(1)); signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+while not stop:
+    ex.spin_once(timeout_sec=0.1)
+with open(sys.argv[1], 'w') as f:
+    json.dump(rec, f)
+'''
+
+
 class Observer:
     """Events of the observer node on the control host: first reference, controller state changes."""
 
@@ -412,19 +460,18 @@ def stamp_s(msg) -> float:
 
 
 def link_latency(rig: dict) -> list[float]:
-    """Sample stamp -> the voltage's arrival at the rig, from the rig-side bag.
+    """Sample stamp -> the voltage's arrival at the rig, from the rig probe's receipts.
 
     Each voltage is paired with the controller_state message of the same tick, which the
     controller publishes right after it and which echoes the stamp of the sample it used.
     """
-    us = rig.get('/fjm/motor_voltage', [])
-    cs = rig.get('/fjm/controller_state', [])
+    us, cs = rig.get('u', []), rig.get('cs', [])
     out, j = [], 0
-    for t, _ in us:
+    for t in us:
         while j < len(cs) and cs[j][0] < t:
             j += 1
-        if j < len(cs) and cs[j][1].data[16] > 0.5:
-            out.append(t - cs[j][1].data[18])
+        if j < len(cs) and cs[j][1] > 0.5:
+            out.append(t - cs[j][3])
     return out
 
 
@@ -451,26 +498,34 @@ def run(a) -> dict:
     logs.mkdir(parents=True)
     net = Network(lossy_rig=a.loss if a.loss else None, seed=a.seed)
     hosts: dict[str, Host] = {}
-    result: dict = {'plant': a.plant, 'fault': a.fault, 'loss': a.loss, 'domain': a.domain,
+    result: dict = {'plant': a.plant, 'fault': [f'{k}@{t:g}' for k, t in a.fault], 'loss': a.loss, 'domain': a.domain,
                     'subnet': f'{net.subnet}.0/24', 'hosts': {}, 'errors': []}
     try:
         base = dict(os.environ)
         base.update({'ROS_DOMAIN_ID': str(a.domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                      'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4', 'PYTHONUNBUFFERED': '1'})
         base.pop('ROS_STATIC_PEERS', None)
+        if a.socket_buffer:
+            # the kernel's default 208 KiB receive buffer holds ~0.1 s of what the log host receives:
+            # a recorder that a loaded machine holds up for longer loses datagrams (RcvbufErrors)
+            profile = out / 'fastdds.xml'
+            profile.write_text(FASTDDS_PROFILE.format(size=a.socket_buffer))
+            base['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+            base.pop('FASTDDS_BUILTIN_TRANSPORTS')
         for h in HOSTS:
             env = dict(base)
             if a.static_peers:
                 env['ROS_STATIC_PEERS'] = ';'.join(net.addr[o] for o in HOSTS if o != h)
             hosts[h] = Host(h, net.ns[h], env, logs)
-        roles = {'rig': f'{"sim" if a.plant == "sim" else "fjm-emulator + serial_bridge"} + rig-side recorder',
+        roles = {'rig': f'{"sim" if a.plant == "sim" else "fjm-emulator + serial_bridge"} + rig-side probe',
                  'control': 'synergetic + setpoint + observer', 'log': 'fjm-record'}
         for h in HOSTS:
             result['hosts'][h] = {'namespace': net.ns[h], 'address': net.addr[h], 'role': roles[h]}
             print(f'multihost: {h:8s} {net.addr[h]:15s} {net.ns[h]}: {roles[h]}', flush=True)
         print(f'multihost: ROS_DOMAIN_ID={a.domain}, discovery '
               f'{"ROS_STATIC_PEERS" if a.static_peers else "ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET"}, '
-              f'transport UDPv4{f", rig link loss {a.loss:.0%}" if a.loss else ""}', flush=True)
+              f'transport UDPv4, socket buffers {a.socket_buffer or "default"}'
+              f'{f", rig link loss {a.loss:.0%}" if a.loss else ""}', flush=True)
         files = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml']
         from fjm_controller.runner import resolve_scenario
         scen = resolve_scenario('paper-step', a.duration)
@@ -482,8 +537,8 @@ def run(a) -> dict:
         for k, v in meta.items():
             rec += ['--meta', f'{k}={v}']
         hosts['log'].start('fjm-record', rec)
-        hosts['rig'].start('fjm-record', [BIN / 'fjm-record', '-o', out / 'rig-bag', '--topics', '/fjm/motor_voltage',
-                                          '/fjm/controller_state', '/fjm/sim/true_state', '/diagnostics'])
+        # what the rig's PC sees, received as the sim receives it (a light probe: a recorder lags more)
+        hosts['rig'].start('probe', [sys.executable, '-c', RIG_PROBE, out / 'rig.json'])
         ctl_params = {'stale_timeout': a.stale_timeout} if a.stale_timeout else {}
         hosts['control'].start('synergetic', [BIN / 'synergetic', *ros_args(files + [CONFIG / 'pid.yaml'],
                                                                             ctl_params)])
@@ -517,33 +572,34 @@ def run(a) -> dict:
         if ref is None:
             raise RuntimeError('no /fjm/reference seen on the control host')
         t0 = ref['t']
-        fault_info = {}
-        if a.fault != 'none':
-            victim = 'rig' if a.fault == 'rig-partition' else 'log'
-            _sleep_until(t0 + a.fault_at)
+        faults = []
+        for kind, at in a.fault:
+            victim = 'rig' if kind == 'rig-partition' else 'log'
+            _sleep_until(t0 + at)
             t_cut = time.monotonic()
             net.partition(victim)
             _sleep_until(t_cut + a.fault_length)
             net.heal(victim)
             t_heal = time.monotonic()
-            fault_info = {'host': victim, 'cut': t_cut - t0, 'healed': t_heal - t0, 'length': t_heal - t_cut}
+            info = {'kind': kind, 'host': victim, 'cut': t_cut - t0, 'healed': t_heal - t0, 'length': t_heal - t_cut}
             print(f'multihost: {victim} partitioned from t = {t_cut - t0:.3f} s to {t_heal - t0:.3f} s', flush=True)
             if victim == 'rig':
-                # the controller's view: fault, then (fault policy 'recover') back to running by itself
-                time.sleep(1.0)
+                # the controller's view: a fault, then (fault policy 'recover') running again by itself
+                _sleep_until(t_heal + 1.0)
                 st = obs.state()
-                fault_info['auto_recovered'] = bool(st and st['enabled'] and not st['fault'])
-                if not fault_info['auto_recovered']:
+                info['auto_recovered'] = bool(st and st['enabled'] and not st['fault'])
+                if not info['auto_recovered']:
                     obs.enable()   # latched: the user re-enables (no node restart)
                     ok = obs.wait(lambda e: e['event'] == 'enable', 10)
-                    fault_info['reenabled'] = bool(ok and ok['success'])
+                    info['reenabled'] = bool(ok and ok['success'])
+            faults.append(info)
         _sleep_until(t0 + a.duration + 0.3)
         crashed = [c for h in hosts.values() for c in h.crashed()]
         if crashed:
             result['errors'].append(f'exited during the run: {", ".join(crashed)}')
         result['restarted_nodes'] = []   # this script never restarts a node; a crash is an error above
         result['observer_events'] = [{**e, 't': round(e['t'] - t0, 4)} for e in obs.events]
-        result['fault_info'] = fault_info
+        result['faults'] = faults
     finally:
         order = [('control', ['setpoint', 'observer']), ('control', ['synergetic']), ('rig', None), ('log', None)]
         for h, names in order:
@@ -552,11 +608,21 @@ def run(a) -> dict:
         for h in hosts.values():
             h.stop()
         result['relay'] = net.relay_counts()
+        result['udp_receive_buffer_errors'] = {h: udp_rcvbuf_errors(net.ns[h]) for h in HOSTS}
         net.close()
     if result['errors']:
         return result
     analyse(a, out, result, t0)
     return result
+
+
+def udp_rcvbuf_errors(ns: str) -> int:
+    """Datagrams the kernel of namespace ``ns`` dropped because a socket's receive buffer was full."""
+    r = subprocess.run(['ip', 'netns', 'exec', ns, 'cat', '/proc/net/snmp'], capture_output=True, text=True)
+    rows = [line.split() for line in r.stdout.splitlines() if line.startswith('Udp:')]
+    if len(rows) < 2:
+        return -1
+    return int(dict(zip(rows[0][1:], rows[1][1:])).get('RcvbufErrors', -1))
 
 
 def _sleep_until(t: float) -> None:
@@ -568,7 +634,7 @@ def _sleep_until(t: float) -> None:
 def analyse(a, out: Path, result: dict, t0_mono: float) -> None:
     from fjm_controller.report import make_report
     log = read_bag(out / 'bag')
-    rig = read_bag(out / 'rig-bag')
+    rig = json.loads((out / 'rig.json').read_text()) if (out / 'rig.json').is_file() else {}
     t_ref = log['/fjm/reference'][0][0] if log.get('/fjm/reference') else None
     w0, w1 = (t_ref, t_ref + a.duration) if t_ref is not None else (0.0, math.inf)
     counts = {}
@@ -587,8 +653,7 @@ def analyse(a, out: Path, result: dict, t0_mono: float) -> None:
         result['markdown'] = rep.markdown
     except Exception as exc:
         result['errors'].append(f'report failed: {type(exc).__name__}: {exc}')
-    fi = result.get('fault_info') or {}
-    if fi:
+    for fi in result.get('faults', []):
         fi.update(fault_effects(log, rig, fi, w0))
     events = result.get('observer_events', [])
     result['controller_faults'] = [e for e in events if e['event'] == 'state' and e['fault']]
@@ -598,9 +663,9 @@ def fault_effects(log: dict, rig: dict, fi: dict, t_ref: float) -> dict:
     """What the partition did, from the bags: the sim's 0 V, the controller's fault and recovery."""
     out: dict = {}
     cut, heal = t_ref + fi['cut'], t_ref + fi['healed']
-    # at the rig: the last voltage that arrived before or in the partition, and the sim's applied u
-    us = [t for t, _ in rig.get('/fjm/motor_voltage', []) if t <= heal]
-    ts = [(t, m.data[5]) for t, m in rig.get('/fjm/sim/true_state', [])]
+    # at the rig: the last voltage that arrived before the heal, and the applied u the sim reports
+    us = [t for t in rig.get('u', []) if t <= heal]
+    ts = rig.get('ts', [])
     if us and ts:
         last_u = us[-1]
         zero = next((t for t, u in ts if t > last_u and u == 0.0), None)
@@ -632,10 +697,12 @@ def print_result(res: dict) -> None:
         c = ', '.join(f'{t} {v["messages"]}/{v["expected"]}' for t, v in bag['counts'].items())
         print(f'multihost: log-host bag over the run: {c}; /joint_states stamps missing {bag["joint_states_missing"]}, '
               f'longest gap {bag["joint_states_longest_gap_s"] * 1e3:.1f} ms')
+    if res.get('udp_receive_buffer_errors'):
+        print(f'multihost: UDP datagrams dropped by full receive buffers, per host: {res["udp_receive_buffer_errors"]}')
     if res.get('markdown'):
         print(res['markdown'].rstrip())
-    if res.get('fault_info'):
-        print('multihost: fault: ' + json.dumps(res['fault_info']))
+    for fi in res.get('faults', []):
+        print('multihost: fault: ' + json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in fi.items()}))
     if res.get('relay'):
         r = res['relay']
         n = r.get('udp_forwarded', 0) + r.get('udp_dropped', 0)
@@ -646,16 +713,27 @@ def print_result(res: dict) -> None:
         print(f'multihost: error: {e}', file=sys.stderr)
 
 
+def _fault(text: str) -> tuple[str, float]:
+    kind, _, at = text.partition('@')
+    if kind not in ('rig-partition', 'log-partition'):
+        raise argparse.ArgumentTypeError(f'{kind!r}: rig-partition or log-partition')
+    return kind, float(at or 2.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--plant', choices=('sim', 'bridge'), default='sim')
     p.add_argument('--duration', type=float, default=8.0, help='case 1 length after the first reference, s')
-    p.add_argument('--fault', choices=('none', 'rig-partition', 'log-partition'), default='none')
-    p.add_argument('--fault-at', type=float, default=2.0, help='s after the first reference')
+    p.add_argument('--fault', nargs='+', type=_fault, default=[], metavar='KIND@T',
+                   help='rig-partition@T or log-partition@T: partition that host T s after the first reference '
+                        '(repeatable, in time order)')
     p.add_argument('--fault-length', type=float, default=0.3, help='partition length, s')
     p.add_argument('--loss', type=float, default=0.0, help='share of UDP datagrams the rig link drops (relay)')
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--static-peers', action='store_true', help='ROS_STATIC_PEERS instead of SUBNET multicast')
+    p.add_argument('--socket-buffer', type=int, default=4 * 1024 * 1024, metavar='BYTES',
+                   help='UDP socket buffers of Fast DDS (an XML profile; 0: Fast DDS defaults, UDPv4 only); '
+                        'at most net.core.rmem_max / wmem_max')
     p.add_argument('--stale-timeout', type=float, default=None, help='controller stale_timeout, s')
     p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '0') or 0) or 131)
     p.add_argument('--startup-timeout', type=float, default=60.0)

@@ -139,8 +139,9 @@ def test_sigint_stops_both_nodes_cleanly(composed):
     proc, probe, rec = composed
     proc.signal_group(signal.SIGINT)
     assert proc.proc.wait(timeout=20) == 0, proc.log()
-    assert probe.wait_for(lambda: not {'sim', 'synergetic'} & {n for n, _ in probe.node.get_node_names_and_namespaces()},
-                          10), 'a node of the stopped process is still on the graph'
+    names = probe.node.get_node_names_and_namespaces
+    assert probe.wait_for(lambda: not {'sim', 'synergetic'} & {n for n, _ in names()}, 10), \
+        'a node of the stopped process is still on the graph'
 
 
 def test_a_disabled_controller_in_the_composed_process_holds_zero_volts(composed):
