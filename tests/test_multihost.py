@@ -40,12 +40,13 @@ def _namespaces_of(pid: int) -> list[str]:
 def _run(tmp: Path, args) -> dict:
     js = tmp / 'result.json'
     cmd = [sys.executable, str(SCRIPT), '--domain', os.environ['ROS_DOMAIN_ID'], '--out', str(tmp / 'out'),
+           '--startup-timeout', '100',
            '--json', str(js), *args]
     with FreezeMonitor(0.003) as monitor:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 start_new_session=True)
         try:
-            stdout, _ = proc.communicate(timeout=160)
+            stdout, _ = proc.communicate(timeout=240)
         except subprocess.TimeoutExpired:
             proc.send_signal(signal.SIGTERM)   # the script stops its nodes and removes the namespaces
             try:

@@ -94,6 +94,17 @@ def joint_state_msg(stamp, link_angle: float, motor_angle: float, link_velocity:
 
 # --- QoS ------------------------------------------------------------------------------------
 
+# QoS of the two loop topics, decided from the link faults measured across hosts
+# (scripts/multihost.py, README "Across hosts"): /joint_states and /fjm/motor_voltage are
+# PUBLISHED reliable keep-last 10 and SUBSCRIBED in the loop best effort keep-last 1.
+# * A reliable keep-last writer never blocks: a partitioned or slow reliable reader (the log
+#   host's recorder) loses the oldest samples, the loop does not wait for it (a 300 ms log
+#   partition: no controller fault), and the recorder gets the repairs the history still holds.
+# * In the loop a lost datagram is not repaired: a repaired sample would come a period or more
+#   late, i.e. stale, and queue ahead of the fresh one. The controller's observer predicts over a
+#   missing sample (predicted_ticks), the sim or the MCU keeps the last voltage for one more
+#   period, and its command timeout (50 ms) ends a longer outage in 0 V.
+
 #: Every publisher of the stack: what ``ros2 topic echo`` and ``ros2 bag record`` expect by default.
 PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
