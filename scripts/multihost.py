@@ -67,6 +67,8 @@ PREFIX = 'fjmh-'
 HOSTS = ('rig', 'control', 'log')
 RATE = 400.0
 SKIP = 77
+#: SCHED_FIFO priority of the recorder, the rig probe and the observer: below the nodes' 50
+TOOL_PRIORITY = 40
 
 # --- the network -----------------------------------------------------------------------------
 
@@ -152,8 +154,10 @@ class Network:
             # DDS discovery multicast (239.255.0.1) leaves through eth0: there is no default route
             ip('-n', ns, 'route', 'add', '224.0.0.0/4', 'dev', 'eth0')
         if lossy_rig is not None:
+            # the relay is the cable: it must not wait behind the machine's other work
+            pre = ['chrt', '-f', str(TOOL_PRIORITY + 5)] if shutil.which('chrt') else []
             self.relay = subprocess.Popen(
-                [sys.executable, str(Path(__file__).resolve()), 'relay', self.ns['rig'], 'eth0', self.sw, 'rig',
+                [*pre, sys.executable, str(Path(__file__).resolve()), 'relay', self.ns['rig'], 'eth0', self.sw, 'rig',
                  '--loss', str(lossy_rig), '--seed', str(seed), '--stats', str(self.relay_stats)],
                 start_new_session=True)
 
@@ -290,11 +294,17 @@ class Host:
         self.role, self.ns, self.env, self.logs = role, ns, env, logs
         self.procs: list[tuple[str, subprocess.Popen]] = []
 
-    def start(self, name: str, argv: list, pipes: bool = False) -> subprocess.Popen:
-        """Start ``argv`` in this host's namespace; ``pipes``: text stdin/stdout pipes (else stdin is closed)."""
+    def start(self, name: str, argv: list, pipes: bool = False, fifo: int = 0) -> subprocess.Popen:
+        """Start ``argv`` in this host's namespace; ``pipes``: text stdin/stdout pipes (else stdin is closed).
+
+        ``fifo``: SCHED_FIFO priority (``chrt``) for the tools that are not nodes with a
+        ``realtime_priority`` of their own (recorder, probe, observer): each host here shares two
+        cores with everything else on the machine, a real log host or rig PC would not.
+        """
         log = open(self.logs / f'{self.role}-{name}.log', 'wb')
+        pre = ['chrt', '-f', str(fifo)] if fifo and shutil.which('chrt') else []
         try:
-            p = subprocess.Popen(['ip', 'netns', 'exec', self.ns, *map(str, argv)], env=self.env,
+            p = subprocess.Popen(['ip', 'netns', 'exec', self.ns, *pre, *map(str, argv)], env=self.env,
                                  stdout=subprocess.PIPE if pipes else log, stderr=log, stdin=subprocess.PIPE,
                                  start_new_session=True, cwd=str(REPO), text=pipes, bufsize=1 if pipes else -1)
         finally:
@@ -383,12 +393,15 @@ rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
 node = rclpy.create_node('fjm_rig_probe')
 latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-rec = {'u': [], 'cs': [], 'ts': []}
+from sensor_msgs.msg import JointState
+rec = {'u': [], 'cs': [], 'ts': [], 'js': []}
+node.create_subscription(JointState, '/joint_states', lambda m: rec['js'].append(
+    (time.time(), m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), deep)
 node.create_subscription(Float64, '/fjm/motor_voltage', lambda m: rec['u'].append(time.time()), latest)
 node.create_subscription(Float64MultiArray, '/fjm/controller_state',
                          lambda m: rec['cs'].append((time.time(), m.data[16], m.data[17], m.data[18])), deep)
 node.create_subscription(Float64MultiArray, '/fjm/sim/true_state',
-                         lambda m: rec['ts'].append((time.time(), m.data[5])), deep)
+                         lambda m: rec['ts'].append((time.time(), m.data[5], m.data[0])), deep)
 from rclpy.experimental import EventsExecutor
 ex = EventsExecutor(); ex.add_node(node)
 stop = []
@@ -536,13 +549,14 @@ def run(a) -> dict:
         rec = [BIN / 'fjm-record', '-o', out / 'bag']
         for k, v in meta.items():
             rec += ['--meta', f'{k}={v}']
-        hosts['log'].start('fjm-record', rec)
+        hosts['log'].start('fjm-record', rec, fifo=TOOL_PRIORITY)
         # what the rig's PC sees, received as the sim receives it (a light probe: a recorder lags more)
-        hosts['rig'].start('probe', [sys.executable, '-c', RIG_PROBE, out / 'rig.json'])
+        hosts['rig'].start('probe', [sys.executable, '-c', RIG_PROBE, out / 'rig.json'], fifo=TOOL_PRIORITY)
         ctl_params = {'stale_timeout': a.stale_timeout} if a.stale_timeout else {}
         hosts['control'].start('synergetic', [BIN / 'synergetic', *ros_args(files + [CONFIG / 'pid.yaml'],
                                                                             ctl_params)])
-        obs = Observer(hosts['control'].start('observer', [sys.executable, '-c', OBSERVER], pipes=True))
+        obs = Observer(hosts['control'].start('observer', [sys.executable, '-c', OBSERVER], pipes=True,
+                                              fifo=TOOL_PRIORITY))
         if a.plant == 'sim':
             hosts['rig'].start('sim', [BIN / 'sim', *ros_args(files[:1], {'disturbance.kind': 'constant',
                                                                           'disturbance.value': 50.0})])
@@ -663,14 +677,21 @@ def fault_effects(log: dict, rig: dict, fi: dict, t_ref: float) -> dict:
     """What the partition did, from the bags: the sim's 0 V, the controller's fault and recovery."""
     out: dict = {}
     cut, heal = t_ref + fi['cut'], t_ref + fi['healed']
-    # at the rig: the last voltage that arrived before the heal, and the applied u the sim reports
-    us = [t for t in rig.get('u', []) if t <= heal]
-    ts = rig.get('ts', [])
-    if us and ts:
-        last_u = us[-1]
-        zero = next((t for t, u in ts if t > last_u and u == 0.0), None)
-        out['rig_last_command_before_heal_s'] = last_u - t_ref
-        out['sim_zero_volt_after_last_command_ms'] = (zero - last_u) * 1e3 if zero is not None else None
+    # at the rig, from the sim's own samples (sim time, applied u; not receipt times, which a loaded
+    # machine delays): the first 0 V sample of the outage and the last new command before it
+    ts = [(row[2], row[1]) for row in rig.get('ts', []) if len(row) > 2]
+    offset = _sim_clock_offset(rig)
+    if fi['host'] == 'rig' and ts and offset is not None:
+        win = [(t, u) for t, u in ts if cut - 0.1 <= t + offset <= heal + 0.3]
+        k = next((i for i, (_, u) in enumerate(win) if u == 0.0 and i > 0), None)
+        if k is not None:
+            j = k - 1
+            while j > 0 and win[j - 1][1] == win[j][1]:
+                j -= 1
+            out['sim_zero_volt_after_last_command_ms'] = (win[k][0] - win[j][0]) * 1e3
+            out['sim_zero_volt_for_ms'] = sum(1 for _, u in win[k:] if u == 0.0) * 1e3 / RATE
+        else:
+            out['sim_zero_volt_after_last_command_ms'] = None
     # the controller (its own messages, recorded on the log host)
     cs = [(t, m.data[16], m.data[17]) for t, m in log.get('/fjm/controller_state', [])]
     fault = next(((t, f) for t, e, f in cs if t >= cut - 0.05 and f), None)
@@ -684,6 +705,23 @@ def fault_effects(log: dict, rig: dict, fi: dict, t_ref: float) -> dict:
     js = [(t, m) for t, m in log.get('/joint_states', []) if cut - 0.5 <= t <= heal + 0.5]
     out['log_bag_joint_states_missing_around_fault'] = stamp_gaps(js)[0]
     return out
+
+
+def _sim_clock_offset(rig: dict):
+    """Wall clock minus sim time: each true_state sample paired with the /joint_states sample
+    received next to it (the sim publishes both per sample; the stamp is the sample's wall time)."""
+    js, ts = rig.get('js', []), [r for r in rig.get('ts', []) if len(r) > 2 and r[2] > 0.0]
+    if not js or not ts:
+        return None
+    import bisect
+    rx = [r[0] for r in js]
+    diffs = []
+    for t_rx, _, t_sim in ts[::20]:
+        i = bisect.bisect_left(rx, t_rx)
+        i = min(range(max(0, i - 1), min(len(js), i + 1)), key=lambda n: abs(rx[n] - t_rx))
+        diffs.append(js[i][1] - t_sim)
+    diffs.sort()
+    return diffs[len(diffs) // 2]
 
 
 def print_result(res: dict) -> None:
