@@ -121,7 +121,9 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
     files = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml', CONFIG / 'lqr.yaml']
-    procs.start('sim', params_files=files[:1], params={'disturbance.value': 0.0})
+    # d acts at all times here (at rest the LQR's output is exactly 0 V, which the drive model
+    # would take for an unpowered motor: fjm_sim.plant.Plant)
+    procs.start('sim', params_files=files[:1], params={'disturbance.value': 0.0, 'drive_gates_disturbance': False})
     ctl = procs.start('synergetic', params_files=files, params={'stale_timeout': 0.25, 'controller': 'lqr'})
     with Probe('lqr_probe') as probe:
         u = probe.subscribe('/fjm/motor_voltage', Float64)
