@@ -49,21 +49,13 @@ class ProbePlant:
 
     def _on_u(self, msg: Float64) -> None:
         self.u = msg.data
-        self.t_u = time.monotonic()
         self.voltages += 1
 
     def _tick(self) -> None:
         now = time.monotonic()
-        t0, self._last = self._last, now
-        # over the wall time since the last tick, however late (this process may be starved), and
-        # as the sim and the MCU: the last command until 50 ms after its receipt, then 0 V
-        t_off = getattr(self, 't_u', now) + 0.05
+        dt, self._last = now - self._last, now
         with self.lock:
-            for a, b, u in ((t0, min(now, t_off), self.u), (max(t0, t_off), now, 0.0)):
-                if b > a:
-                    self.plant.substeps = max(1, math.ceil((b - a) / 0.00025))
-                    x = self.plant.step(u, b - a)
-            x = self.plant.x
+            x = self.plant.step(self.u, min(dt, 0.05))
             self.history.append((now, x[0]))
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link.measure(x[0]),
                                     self.motor.measure(x[2]), 0.0, 0.0, self._msg)
