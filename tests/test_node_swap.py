@@ -104,9 +104,10 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
                 if st.name == 'synergetic']
     assert counters, 'no /diagnostics from the controller'
     ticks, held = int(counters[-1]['ticks']), int(counters[-1]['held_ticks'])
-    # (a loaded machine delays the stream now and then: 8 % held seen beside four busy processes;
-    # a hold that made every step wait would hold every other tick or more)
-    assert ticks > 800 and held < 0.25 * ticks, counters[-1]
+    # (a loaded machine delays the stream now and then: 8 % held seen beside four busy processes,
+    # 30 % when this test process, which integrates the plant, is starved itself; a hold that made
+    # every step wait would hold every other tick or more)
+    assert ticks > 800 and held < 0.4 * ticks, counters[-1]
 
 
 def _state(rec, since):
@@ -128,6 +129,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
         t_sent = time.monotonic()
+        t_sent_ros = probe.node.get_clock().now().nanoseconds * 1e-9
         probe.sleep(2.6)
         ramp = [(t - t_sent, s) for t, s in _state(state, t_sent)]
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
@@ -147,14 +149,15 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     assert len(late) > 100
     for s in late:
         assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9)
-    # x_ref grows at 0.2 rad/s of the controller's clock: the slope of x_ref over the messages'
-    # receipt times (a fit: the delivery jitter of single messages averages out over 1.7 s)
-    t_rx = np.array([t for t, s in ramp if t > 0.9])
-    x_ref = np.array([s['x_ref'] for t, s in ramp if t > 0.9])
-    assert np.polyfit(t_rx, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
+    # x_ref grows at 0.2 rad/s of the controller's clock: the slope of x_ref over the ticks' own
+    # times (the stamp of the sample each used plus its age at the tick: on the host clock, not
+    # when this process, which may be starved, received the message)
+    late = [s for s in late if s['enabled'] == 1.0 and s['sample_stamp'] > 0]
+    t_tick = np.array([s['sample_stamp'] + s['sample_age'] - t_sent_ros for s in late])
+    x_ref = np.array([s['x_ref'] for s in late])
+    assert np.polyfit(t_tick, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
     # and it starts from the sample's position, 0.1 rad, at its receipt (delivery took ~ms)
-    tau, s = [(tau, s) for tau, s in ramp if tau > 0.9][0]
-    assert s['x_ref'] == pytest.approx(0.1 + 0.2 * tau, abs=0.01)
+    assert x_ref[0] == pytest.approx(0.1 + 0.2 * t_tick[0], abs=0.01)
     # the trajectory: from 0.4 towards 0.6 rad within 1 s, then held at 0.6 rad
     mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
     assert mid and all(0.4 < x < 0.6 for x in mid)
