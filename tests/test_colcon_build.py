@@ -81,7 +81,7 @@ def test_install_tree_has_what_ros2_run_and_launch_need(install):
             path = install / pkg / 'lib' / pkg / exe
             assert path.is_file() and os.access(path, os.X_OK), f'{path} missing: ros2 run {pkg} {exe} fails'
     config = install / 'fjm_description' / 'share' / 'fjm_description' / 'config'
-    assert sorted(p.name for p in config.glob('*.yaml')) == ['pid.yaml', 'plant.yaml', 'synergetic.yaml']
+    assert sorted(p.name for p in config.glob('*.yaml')) == ['lqr.yaml', 'pid.yaml', 'plant.yaml', 'synergetic.yaml']
     launch = install / 'fjm_controller' / 'share' / 'fjm_controller' / 'launch'
     for name in LAUNCH_FILES:
         assert (launch / name).is_file(), name
