@@ -219,7 +219,7 @@ def closed_loop(true_plant, model, steps, duration, initial, controller='synerge
     return rows.T
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(start=st.floats(-math.pi, math.pi), goal=st.floats(-math.pi, math.pi), d=st.sampled_from([0.0, 50.0]))
 def test_no_step_between_minus_pi_and_pi_diverges(start, goal, d):
     """From rest anywhere in [-pi, pi] to anywhere in [-pi, pi] (steps up to 2 pi), d = 0 or 50 N*m."""
