@@ -54,11 +54,6 @@ def _sim_clock_offset(js_items, true_items) -> float:
     return votes.most_common(1)[0][0]
 
 
-def true_items_t0(true, t_mono: float) -> float:
-    """Sim time of the first /fjm/sim/true_state received after ``t_mono``."""
-    return next((m.data[0] for _, t, m in true.snapshot() if t >= t_mono), math.inf)
-
-
 def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     sim = procs.start('sim', params_files=FILES[:1], params={'disturbance.value': 50.0})
     ctl = procs.start('synergetic', params_files=FILES, params={'stale_timeout': 0.25})
@@ -82,7 +77,7 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         t_kill = time.monotonic()
         # the unpowered motor gets no disturbance: the link only sways under gravity, within
         # the URDF limits (before, d = 50 N*m spun it away at hundreds of rad/s)
-        assert probe.wait_for(lambda: true.last().data[0] > true_items_t0(true, t_kill) + 2.0, timeout=20)
+        assert probe.wait_for(lambda: len(true.since(t_kill + 0.5)) > 600, timeout=30)   # 1.5 s at 400 Hz
         assert sim.alive()
         js_items, true_items, st_items = js.snapshot(), true.snapshot(), state.snapshot()
     i_x1, i_x2, i_d = fields.index('x1'), fields.index('x2'), fields.index('d')

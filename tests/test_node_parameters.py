@@ -108,15 +108,23 @@ def test_reset_forgets_the_disturbance_estimate(stack):
     ok = probe.wait_for(lambda: state.last().data[i_d] > 5.0, timeout=5)
     skip_if_stalled(state)
     assert ok, f'd_hat = {state.last().data[i_d]:.2f} N*m'
+    d_before = state.last().data[i_d]
+    t_call = time.monotonic()
     res = probe.call(Trigger, '/synergetic/reset', Trigger.Request())
-    t_reset = time.monotonic()
     assert res.success, res.message
-    # messages published before the reset may still be on their way (a loaded machine delays
-    # delivery by tens of ms): wait for the first one that shows the reset, by its content
-    assert probe.wait_for(lambda: any(abs(m.data[i_d]) < 1.0 for _, t, m in state.since(t_reset)), timeout=5), \
-        f'd_hat after ~/reset: {[round(m.data[i_d], 2) for _, t, m in state.since(t_reset)][:10]} N*m'
-    after = [m.data[i_d] for _, t, m in state.since(t_reset)]
-    i0 = next(i for i, d in enumerate(after) if abs(d) < 1.0)
+    # the reset takes d_hat from its value to 0, and the tick after it adapts it by one step
+    # (up to about 2 N*m: rate psi1 / (gamma J) over 2.5 ms); messages from before the reset may
+    # still be in flight, and the one after it may come before the service's answer: look at all
+    # that arrived since the call, by their content
+    low = min(2.5, 0.5 * d_before)
+
+    def dropped():
+        after = [m.data[i_d] for _, t, m in state.since(t_call)]
+        return any(d < low for d in after)
+    assert probe.wait_for(dropped, timeout=5), \
+        f'd_hat after ~/reset: {[round(m.data[i_d], 2) for _, t, m in state.since(t_call)][:10]} N*m'
+    after = [m.data[i_d] for _, t, m in state.since(t_call)]
+    i0 = next(i for i, d in enumerate(after) if d < low)
     assert all(d > 5.0 for d in after[:i0]), 'd_hat fell before the reset took effect'
     # ... and it adapts again from there
     assert probe.wait_for(lambda: state.last().data[i_d] > after[i0] + 1.0, timeout=5)
