@@ -183,8 +183,8 @@ def test_the_c_plant_follows_the_python_plant_within_a_count():
     out = subprocess.run([str(FW / 'build' / 'rig_plant_tool')], input=lines, capture_output=True,
                          text=True, check=True).stdout.split('\n')
     # d at all times: the tool is told d per step (the board gates it with the drive's enable)
-    kw = {'drive_gates_disturbance': False} if 'drive_gates_disturbance' in Plant.__init__.__code__.co_varnames else {}
-    plant = Plant(cfg, disturbance=lambda t: 50.0, substeps=10, **kw)
+    # (and no brake at 0 V: the C plant has none; the input is exactly 0 V at k = 0)
+    plant = Plant(cfg, disturbance=lambda t: 50.0, substeps=10, drive_gates_disturbance=False, drive_off_damping=0.0)
     link, motor = Encoder.from_config(cfg.link_encoder), Encoder.from_config(cfg.motor_encoder)
     worst = 0
     for u, line in zip(steps, out):
