@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from fjm_controller.recorder import DIAGNOSTIC_NAME, parse_topics
+from fjm_controller.supervisor import FAULT_CODES, TRANSIENT_FAULTS
 
 #: Executables the runner starts: role -> (package, executable).
 EXECUTABLES = {
@@ -475,7 +476,7 @@ def controller_status(msg) -> dict[str, float]:
 FAULTS = {1: 'stale /joint_states', 2: 'NaN measurement', 3: 'NaN reference', 4: 'NaN output',
           5: 'bad period', 6: 'other', 7: 'joint limit', 8: 'repeated transients', 9: 'implausible measurement'}
 #: Codes of the faults the controller recovers from by itself (fault_policy recover).
-TRANSIENT_CODES = (1, 5)
+TRANSIENT_CODES = tuple(sorted(FAULT_CODES[f] for f in TRANSIENT_FAULTS))
 
 
 # -- the run ----------------------------------------------------------------------------------
