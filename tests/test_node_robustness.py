@@ -72,23 +72,37 @@ def stack(procs):
         yield probe, sim, ctl, true, state, diag
 
 
+def _sim_time_at(true, t_wall):
+    """The sim's time at wall time ``t_wall``, from the samples of the last 2 s before it.
+
+    A sample leaves the sim at its sim time plus a fixed offset and arrives a delivery later; the
+    smallest (receipt - sim time) is that offset plus the shortest delivery (~0.3 ms). The probe's
+    last sample alone can be a hiccup late.
+    """
+    items = [(w, m.data[0]) for w, _, m in true.snapshot() if t_wall - 2.0 <= w <= t_wall]
+    return t_wall - min(w - s for w, s in items)
+
+
 def test_a_controller_frozen_for_5_s_leaves_the_link_within_its_limits_and_resumes_by_itself(stack):
     probe, sim, ctl, true, state, diag = stack
     t0 = time.monotonic()
+    t_stop = time.time()
     ctl.signal_group(signal.SIGSTOP)
     try:
         # 5 s of the sim's own time with nobody driving the motor
-        s0 = true.last().data[0]
+        s0 = _sim_time_at(true, t_stop)
         assert probe.wait_for(lambda: true.last().data[0] > s0 + 5.0, timeout=30)
     finally:
         ctl.signal_group(signal.SIGCONT)
-    frozen = true.since(t0)
+    frozen = [it for it in true.since(t0) if it[2].data[0] <= s0 + 5.0]
     x1, x2, ok = _within_limits(frozen)
     assert ok, f'link at up to {x1:.3f} rad, {x2:.3f} rad/s while the controller was frozen'
-    # the motor got 0 V within the sim's command timeout, and no disturbance with it
+    # the motor got 0 V after the sim's command timeout (0.05 s, counted from when the sim took the
+    # last command in: + 0.3 s for a hiccup of its own), and no disturbance with it
     i_u, i_d = _true_fields(true).index('u_applied'), _true_fields(true).index('d')
-    late = [m.data for _, t, m in frozen if m.data[0] > s0 + 0.1]
-    assert late and all(x[i_u] == 0.0 and x[i_d] == 0.0 for x in late)
+    late = [m.data for _, t, m in frozen if m.data[0] > s0 + 0.35]
+    powered = [(x[0] - s0, x[i_u], x[i_d]) for x in late if x[i_u] != 0.0 or x[i_d] != 0.0]
+    assert len(late) > 100 and not powered, f'{len(powered)} powered samples: {powered[:3]}'
     # it resumes by itself and brings the link back to the target
     assert probe.wait_for(lambda: _at(true, TARGET), timeout=15), \
         f'not back at {TARGET} rad: {true.last().data[1]:.4f} rad; controller {_controller_values(diag)}'
