@@ -10,6 +10,7 @@ the stack: ``FJM_TEST_LOAD=1 make test``.
 """
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -30,7 +31,8 @@ def pytest_configure(config):
         domain, lock = claim_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         config._fjm_domain_lock = lock
-    os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='fjm-roslog-'))
+    if 'ROS_LOG_DIR' not in os.environ:   # the nodes' log files, removed with the session
+        config._fjm_log_dir = os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='fjm-roslog-')
     os.environ.setdefault('MPLBACKEND', 'Agg')
     config._fjm_load = _start_load(int(os.environ.get('FJM_TEST_LOAD', '0') or 0))
 
@@ -56,6 +58,9 @@ def pytest_unconfigure(config):
         except ProcessLookupError:
             pass
         proc.wait()
+    log_dir = getattr(config, '_fjm_log_dir', None)
+    if log_dir:
+        shutil.rmtree(log_dir, ignore_errors=True)
     lock = getattr(config, '_fjm_domain_lock', None)
     if lock:
         try:
