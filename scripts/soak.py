@@ -551,7 +551,7 @@ def analyse(scan: dict, settle: float, freeze_wall: Sequence[float] = ()) -> dic
         t_rel = (np.asarray(scan['js_stamp'], dtype=np.int64) - t0s) * 1e-9
         x, src = scan['js_x1'], '/joint_states'
     freeze_rel = [w - t0s * 1e-9 for w in freeze_wall]
-    # fjm-run switches d on when it sees the first reference: a step of d in a rest is no soak effect
+    # the sim switches d on at the first reference it receives: a step of d in a rest is no soak effect
     d = np.asarray(scan['ts_d'], dtype=float)
     on = np.flatnonzero(np.abs(np.nan_to_num(d)) > 0)
     res['d_on_at_s'] = float(t_rel[on[0]]) if on.size and src == '/fjm/sim/true_state' else None
@@ -947,8 +947,8 @@ def print_report(info: dict, res: dict) -> None:
       f'first {CONVERGED_AFTER:g} s (d_hat converged): {_angle(r2["max"])} at t = {r2["t_max"]:.2f} s, '
       f'{_angle(r2["max_excluding"])} without those rests')
     if res.get('d_on_at_s') is not None:
-        p(f'  d switched on at t = {res["d_on_at_s"]:.2f} s of the bag (fjm-run does it when it sees the first '
-          f'reference; the setpoint\'s first message is t = 0)')
+        p(f'  d switched on at t = {res["d_on_at_s"]:.2f} s of the bag (the sim does it at the first '
+          f'reference it receives; the setpoint\'s first message is t = 0)')
     p('RSS of the nodes (VmRSS, first sample once the run began):')
     for name, s in info['rss'].items():
         if s.get('samples'):

@@ -175,3 +175,27 @@ def test_a_sim_killed_and_started_again_is_driven_again_by_itself(stack, procs):
     assert probe.wait_for(lambda: _at(true, TARGET), timeout=60), \
         f'link at {true.last().data[1] if true.last() else None} rad'
     assert all(m.data[17] in (0.0, 1.0) for _, t, m in state.since(t_kill)), 'a fault latched'
+
+
+def test_the_sim_switches_its_disturbance_on_at_the_first_reference(procs):
+    """fjm-run's t = 0: d acts from the first /fjm/reference the sim receives, however late the
+    process that started the stack sees it (4.2 s late once, beside one busy process)."""
+    procs.start('sim', params_files=FILES[:1],
+                params={'disturbance.value': 50.0, 'disturbance.start_on_reference': True,
+                        'wait_for_command': False, 'drive_gates_disturbance': False})
+    with Probe('dstart_probe') as probe:
+        true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
+        procs.wait_for(lambda: len(true) > 200 and probe.count_subscribers('/fjm/reference') > 0, 60,
+                       'the sim to run and subscribe to /fjm/reference')
+        i_d = _true_fields(true).index('d')
+        assert all(m.data[i_d] == 0.0 for _, _, m in true.snapshot()), 'd acted before any reference'
+        t_pub = time.time()
+        _hold(probe, 0.0)
+        assert probe.wait_for(lambda: true.last().data[i_d] == 50.0, timeout=10), 'd never came on'
+        items = true.snapshot()
+        first = next(k for k, (_, _, m) in enumerate(items) if m.data[i_d] != 0.0)
+        assert all(m.data[i_d] == 50.0 for _, _, m in items[first:]), 'd went off again'
+        # on from the sim's tick before it took the reference in: within a period of the
+        # publication, plus a scheduling hiccup of the sim (0.3 s)
+        s_on, s_pub = items[first][2].data[0], _sim_time_at(true, t_pub)
+        assert s_pub - 0.01 <= s_on <= s_pub + 0.3, (s_on, s_pub)

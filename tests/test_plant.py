@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fjm_description.config import PlantConfig
-from fjm_sim.disturbance import Constant, Sinusoid, Step, from_spec
+from fjm_sim.disturbance import Constant, Sinusoid, StartingAt, Step, from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
 from fjm_sim.plant import Friction, Plant, clamp, dynamics, energy, rk4_step
 
@@ -89,6 +89,15 @@ def test_disturbance_models():
     assert from_spec({'kind': 'step', 'time': 2, 'after': 10})(3) == 10.0
     with pytest.raises(ValueError, match='kind'):
         from_spec({'kind': 'gust'})
+
+
+def test_a_disturbance_that_starts_later_runs_on_its_own_clock_from_then():
+    step = StartingAt(Step(time=0.5, after=50.0, before=10.0))
+    assert step(0.0) == 0.0 and step(100.0) == 0.0          # start not known yet: none
+    step = StartingAt(step.inner, start=3.0)
+    assert [step(t) for t in (2.999, 3.0, 3.499, 3.5)] == [0.0, 10.0, 10.0, 50.0]
+    wave = StartingAt(Sinusoid(2.0, math.pi), start=1.0)
+    np.testing.assert_allclose([wave(1.0), wave(1.5)], [0.0, 2.0], atol=1e-12)
 
 
 def test_disturbance_enters_the_motor_line():

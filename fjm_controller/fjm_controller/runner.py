@@ -13,8 +13,9 @@ What it does, in order:
    stall clears by itself while the plant still rests; a latched one ends the start) and the recorder reports
    (on ``/diagnostics``) that it receives ``/joint_states`` and ``/fjm/motor_voltage``. Only
    then it starts the setpoint node; t = 0 is its first ``/fjm/reference`` message.
-4. At t = 0 it switches the sim's disturbance on (the plant rests without it while the stack
-   comes up, so d acts on a loop with d_hat = 0, as in the paper). After ``--duration`` s it
+4. At t = 0 the sim switches its disturbance on by itself (``disturbance.start_on_reference``: the
+   plant rests without it while the stack comes up, so d acts on a loop with d_hat = 0, as in the
+   paper; d's time counts from there). After ``--duration`` s it
    stops the setpoint, the controller and the plant, then the recorder (which drains its
    queues and closes the bag) — SIGINT, then SIGTERM, then SIGKILL after a timeout, each by
    the process group it created.
@@ -420,38 +421,6 @@ class Probe:
                 return
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
-    def publisher_node(self, topic: str) -> str | None:
-        """Fully qualified name of a node publishing ``topic`` (this probe excluded), or None."""
-        for i in self.node.get_publishers_info_by_topic(topic):
-            if i.node_name != 'fjm_runner':
-                ns = i.node_namespace.rstrip('/')
-                return f'{ns}/{i.node_name}'
-        return None
-
-    def call(self, srv_type, name: str, request, timeout: float = 5.0):
-        """Call a service; the response, or None on timeout."""
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                return None
-            future = client.call_async(request)
-            end = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < end:
-                self.executor.spin_once(timeout_sec=0.01)
-            return future.result() if future.done() else None
-        finally:
-            self.node.destroy_client(client)
-
-    def set_parameters(self, node: str, values: dict, timeout: float = 5.0) -> list[str]:
-        """Set parameters of ``node``; the reasons of those refused (empty when all were set)."""
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        res = self.call(SetParameters, f'{node}/set_parameters', req, timeout)
-        if res is None:
-            return [f'{node}/set_parameters did not answer within {timeout:g} s']
-        return [f'{k}: {r.reason}' for k, r in zip(values, res.results) if not r.successful]
-
     def subscriber_nodes(self, topic: str) -> set[str]:
         """Nodes subscribed to ``topic``, this probe excluded."""
         return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)} - {'fjm_runner'}
@@ -545,11 +514,14 @@ class Runner:
             sim_params: dict[str, Any] = dict(s.parameters)  # plant.* overrides of the scenario
             # No disturbance until t = 0 of the run: the plant rests while the stack comes up (so a
             # controller that recovers from a start-up hiccup finds it where it started), and at
-            # t = 0 d acts on a loop with d_hat = 0, as in the paper.
+            # t = 0 d acts on a loop with d_hat = 0, as in the paper. The sim itself switches d on
+            # at the first /fjm/reference it receives (this process may see it seconds late on a
+            # loaded machine: 4.2 s once, beside one busy process).
             self.disturbance = sim_disturbance_parameters(
                 float(disturbance) if disturbance is not None else s.disturbance_spec)
             if self.disturbance:
-                sim_params.update({'disturbance.kind': 'constant', 'disturbance.value': 0.0})
+                sim_params.update(self.disturbance)
+                sim_params['disturbance.start_on_reference'] = True
             if s.initial_state is not None:
                 sim_params['initial_state'] = [float(v) for v in s.initial_state]
             for key, value in (s.friction or {}).items():
@@ -679,8 +651,6 @@ class Runner:
                    and bool(probe.subscriber_nodes('/fjm/reference') - {'fjm_recorder'}), timeout)
         probe.watch('/joint_states', JointState)
         probe.watch('/fjm/controller_state', Float64MultiArray)
-        if self.disturbance:
-            probe.watch('/fjm/sim/true_state', Float64MultiArray)  # the sim's clock, for d(t)
         self._start(plant, cmds[plant], env)
         self._wait(f'/joint_states from the {plant}', lambda: probe.count.get('/joint_states', 0) > 0, timeout)
         probe.unwatch('/joint_states')
@@ -696,10 +666,7 @@ class Runner:
         # recovers by itself while the plant still rests, before the first message
         self._wait('the first /fjm/reference message',
                    lambda: self._controller_enabled() and probe.count.get('/fjm/reference', 0) > 0, timeout)
-        if self.disturbance:
-            self._apply_disturbance()
         probe.unwatch('/fjm/controller_state')
-        probe.unwatch('/fjm/sim/true_state')
         status = controller_status(probe.last['/fjm/controller_state'])
         code = int(status.get('fault', 0) or 0)
         if code and code not in TRANSIENT_CODES:
@@ -724,21 +691,6 @@ class Runner:
             raise RunError(f'the controller latched a fault before the run: {FAULTS.get(fault, fault)}; '
                            f'see {self.children["controller"].log_path}')
         return False  # not yet autostarted, or recovering
-
-    def _apply_disturbance(self) -> None:
-        """Switch the sim's disturbance on at t = 0 (time-dependent ones shifted to the run's clock)."""
-        values = dict(self.disturbance)
-        ts = self.probe.last.get('/fjm/sim/true_state')
-        t_sim = controller_status(ts).get('t', 0.0) if ts is not None else 0.0
-        if values.get('disturbance.kind') == 'step':
-            values['disturbance.time'] = values.get('disturbance.time', 0.0) + t_sim
-        elif values.get('disturbance.kind') == 'sinusoid':
-            values['disturbance.phase'] = values.get('disturbance.phase', 0.0) \
-                - values.get('disturbance.omega', 1.0) * t_sim
-        node = self.probe.publisher_node('/fjm/sim/true_state') or '/sim'
-        refused = self.probe.set_parameters(node, values)
-        if refused:
-            raise RunError(f'the sim refused the disturbance: {"; ".join(refused)}')
 
     def _stop_all(self) -> None:
         """Setpoint, controller and plant first, then the recorder, so the bag holds their last words.

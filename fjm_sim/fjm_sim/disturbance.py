@@ -45,6 +45,22 @@ class Sinusoid:
 KINDS = {'constant': Constant, 'step': Step, 'sinusoid': Sinusoid}
 
 
+@dataclass(frozen=True)
+class StartingAt:
+    """``d(t) = 0`` before ``start`` (s), then ``inner(t - start)``: d's own clock starts there (N*m).
+
+    A scenario's t = 0 is its first setpoint; ``start = None`` (not yet known) gives 0 throughout.
+    """
+
+    inner: Any
+    start: float | None = None
+
+    def __call__(self, t: float) -> float:
+        if self.start is None or t < self.start:
+            return 0.0
+        return self.inner(t - self.start)
+
+
 def from_spec(spec: Mapping[str, Any] | float | None):
     """Build a disturbance from ``{'kind': 'step', 'time': 1, 'after': 50}`` or a number (constant)."""
     if spec is None:

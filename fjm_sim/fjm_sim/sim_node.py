@@ -49,14 +49,15 @@ Parameters
 (Hz), ``substeps``, ``command_timeout`` (s); ``disturbance.kind`` (constant |
 step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
 ``.before``, ``.after`` (step: s of sim time, N*m), ``.amplitude``, ``.omega``,
-``.phase``, ``.offset`` (sinusoid: N*m, rad/s, rad, N*m); ``friction.coulomb``
+``.phase``, ``.offset`` (sinusoid: N*m, rad/s, rad, N*m), ``.start_on_reference`` (d from
+the first ``/fjm/reference`` on, its time counted from there); ``friction.coulomb``
 (N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
 x3, x4]; ``drive_gates_disturbance``; ``drive_off_damping``; ``end_stops``, ``end_stops_restitution``;
 ``wait_for_command``; ``publish_true_state``; ``velocity_window``;
 ``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
 validated (a bad value is refused with the allowed range) and take effect at the
-next tick; ``initial_state``, ``wait_for_command``, ``realtime_priority`` and
-``executor`` are read-only.
+next tick; ``initial_state``, ``wait_for_command``, ``disturbance.start_on_reference``,
+``realtime_priority`` and ``executor`` are read-only.
 """
 
 from __future__ import annotations
@@ -67,10 +68,10 @@ import time
 
 from fjm_description.config import ConfigError, Range, plant_from_parameters
 from fjm_description.limits import load_limits
-from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, Diagnostics, ParamSpec,
+from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, RELIABLE_INPUT_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
                                         labelled_array, run_node, unknown_overrides)
-from fjm_sim.disturbance import from_spec
+from fjm_sim.disturbance import StartingAt, from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
 from fjm_sim.plant import DRIVE_OFF_DAMPING, EndStops, Friction, Plant, clamp
 
@@ -78,6 +79,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
 
 #: Fields of /fjm/sim/true_state, in order.
 TRUE_STATE_FIELDS = ('t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd')
@@ -112,6 +114,9 @@ SIM_PARAMETERS = {
     'disturbance.omega': ParamSpec(1.0, Range(-1e4, 1e4), 'sinusoid: angular frequency, rad/s'),
     'disturbance.phase': ParamSpec(0.0, _ANY, 'sinusoid: phase, rad'),
     'disturbance.offset': ParamSpec(0.0, _ANY, 'sinusoid: offset, N*m'),
+    'disturbance.start_on_reference': ParamSpec(False, None, 'd is 0 until the first /fjm/reference, and its '
+                                                'time (step, sinusoid) counts from that sample: the '
+                                                "scenario's t = 0 (fjm-run sets it)", read_only=True),
     'friction.coulomb': ParamSpec(0.0, _NONNEG, 'motor Coulomb friction, N*m'),
     'friction.viscous': ParamSpec(0.0, _NONNEG, 'motor viscous friction, N*m*s/rad'),
     'drive_gates_disturbance': ParamSpec(True, None, 'the input disturbance d acts only while the drive outputs '
@@ -157,6 +162,7 @@ class SimNode(Node):
         for name in unknown_overrides(self):
             self.get_logger().warn(f'ignoring parameter {name!r}: the sim has no such parameter')
         self._limits = load_limits()
+        self._d_start = None        # sim time of the first /fjm/reference (disturbance.start_on_reference)
         self._build()
         self.plant.reset(self.params['initial_state'])
         self._changed = False
@@ -182,6 +188,11 @@ class SimNode(Node):
         self._true = labelled_array(TRUE_STATE_FIELDS)
         self._true_pub = self.create_publisher(type(self._true), '/fjm/sim/true_state', PUBLISHER_QOS)
         self.create_subscription(Float64, '/fjm/motor_voltage', self._on_command, LATEST_QOS)
+        # the scenario's t = 0 seen here, not by whoever started the stack: a runner on a loaded
+        # machine may see the first setpoint seconds late (measured: 4.2 s beside one busy process)
+        self._ref_sub = self.create_subscription(JointTrajectory, '/fjm/reference', self._on_first_reference,
+                                                 RELIABLE_INPUT_QOS) \
+            if self.params['disturbance.start_on_reference'] else None
         self.diagnostics = Diagnostics(self, hardware_id='sim', update=self._fill_diagnostics)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
@@ -193,6 +204,8 @@ class SimNode(Node):
         p = self.params
         cfg = plant_from_parameters(p)
         dist = from_spec(disturbance_spec(p))
+        if p['disturbance.start_on_reference']:
+            dist = StartingAt(dist, self._d_start)
         fr = Friction(p['friction.coulomb'], p['friction.viscous']) \
             if p['friction.coulomb'] > 0 or p['friction.viscous'] > 0 else None
         stops = EndStops.from_limits(self._limits, p['end_stops_restitution']) if p['end_stops'] else None
@@ -250,6 +263,13 @@ class SimNode(Node):
         self._pending.append((time.monotonic_ns(), clamp(u, self.plant.p.u_max)))
         self.commands += 1
 
+    def _on_first_reference(self, msg: JointTrajectory) -> None:
+        if self._d_start is not None:
+            return                       # the subscription ends at the next tick
+        self._d_start = self.plant.t     # sim time of the last tick: within one period of the receipt
+        self.plant.disturbance = StartingAt(self.plant.disturbance.inner, self._d_start)
+        self.get_logger().info(f'first /fjm/reference: disturbance on from sim time {self._d_start:.4f} s')
+
     # -- the tick ---------------------------------------------------------------------------
     def _advance(self, t0: int, t1: int) -> None:
         """Integrate from t0 to t1 (monotonic ns) with the held command, 0 V after its timeout."""
@@ -278,6 +298,9 @@ class SimNode(Node):
     def _tick(self) -> None:
         if self._changed:
             self._apply_changes()
+        if self._ref_sub is not None and self._d_start is not None:
+            self.destroy_subscription(self._ref_sub)   # not from its own callback
+            self._ref_sub = None
         now = time.monotonic_ns()
         ros_now = self.get_clock().now().nanoseconds
         period_ns = self._period_ns
