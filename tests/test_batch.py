@@ -63,7 +63,7 @@ def _scalar_perturbed(controller, believed, gains, pid, true, friction, play, of
     return x1, u
 
 
-@pytest.mark.parametrize('controller', ['synergetic-printed', 'pid'])
+@pytest.mark.parametrize('controller', ['synergetic-printed', 'pid', 'lqr'])
 def test_a_perturbed_trial_is_the_scalar_loop_on_the_same_wrong_plant(controller):
     """Model errors, friction, backlash, encoder offsets, a one-sample delay: trial 0 of a batch equals the
     scalar run of that plant; trial 1 (another plant, another first count) runs beside it unaffected."""

@@ -83,8 +83,8 @@ def _loop_factory(controller: str, **gain_changes) -> Callable:
 
 #: Controllers of the batch: name -> factory ``(plant, gains, pid) -> ControlLoop``. The loop's
 #: active law must have ``voltage(x, ref, dt, state, xp) -> (u, u_unsat, ..., state)`` with the
-#: law's integrator state last (d_hat, the PID's integral; 0 at the start). A controller of
-#: ControlLoop (e.g. 'lqr') plugs in with ``register_controller('lqr')`` once its law has it.
+#: law's integrator state last (d_hat, the PID's or the LQR's integral; 0 at the start). The
+#: other ControlLoop controllers whose law has it ('lqr') are added by :func:`available_controllers`.
 CONTROLLERS: dict[str, Callable] = {
     'synergetic': _loop_factory('synergetic'),
     'synergetic-nonadaptive': _loop_factory('synergetic-nonadaptive'),

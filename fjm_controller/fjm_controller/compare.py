@@ -14,7 +14,7 @@ One command writes ``OUT/compare.md``, ``OUT/compare.json`` and the figures:
 * **the cost of robustness**: TV of u against the share of trials that settle.
 
 Controllers: those the batch engine knows (:func:`fjm_controller.batch.available_controllers`:
-synergetic, synergetic-nonadaptive, synergetic-printed, pid, and lqr once ControlLoop has it).
+synergetic, synergetic-nonadaptive, synergetic-printed, pid and lqr).
 Shaper modes: 'fixed', and 'min-time' when the configuration has ``shaper.mode``.
 """
 

@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from fjm_description.config import LqrConfig, PlantConfig
+from fjm_description.xp import SCALAR
 
 from .shaper import feedforward_voltage
 from .synergetic import LawOutput
@@ -90,28 +91,41 @@ class LqrController:
         """Zero the error integral."""
         self.integral = 0.0
 
+    def voltage(self, x, ref, dt, integral, xp=SCALAR) -> tuple:
+        """Evaluate the law of the module docstring for floats or arrays over trials, without side effects.
+
+        The one implementation: :meth:`update` calls it with floats, :mod:`fjm_controller.batch`
+        with arrays. ``x`` is (x1, x2, x3, x4) in rad, rad/s, rad, rad/s, ``ref`` is x_sp and
+        its four derivatives, ``integral`` the link-error integral before the tick (rad*s).
+
+        Returns
+        -------
+        u (V, clamped), u_unsat (V), the integral after the tick (rad*s)
+        """
+        p = self.plant
+        r, r1, r2, r3, r4 = ref
+        # reference state from the flatness of eq. (7)
+        x3r = r + (p.I * r2 + p.mgl * xp.sin(r)) / p.k
+        x4r = r1 + (p.I * r3 + p.mgl * xp.cos(r) * r1) / p.k
+        e1 = x[0] - r
+        k1, k2, k3, k4, kz = self.gain
+        u_unsat = (feedforward_voltage(p, r, r1, r2, r4)
+                   - (k1 * e1 + k2 * (x[1] - r1) + k3 * (x[2] - x3r) + k4 * (x[3] - x4r) + kz * integral))
+        umax = p.u_max
+        u = xp.clip(u_unsat, -umax, umax)
+        # conditional integration: frozen while saturated in the direction the integral pushes
+        push = -kz * e1
+        hold = ((u_unsat > umax) & (push > 0)) | ((u_unsat < -umax) & (push < 0))
+        lim = self.cfg.integral_limit
+        integral = xp.where(hold, integral, xp.clip(integral + e1 * dt, -lim, lim))
+        return u, u_unsat, integral
+
     def update(self, x: Sequence[float], ref: Sequence[float], dt: float) -> LawOutput:
         """Voltage for state ``x`` (rad, rad/s, rad, rad/s) and reference ``ref`` (x_sp ... x_sp'''')."""
         vals = (*x, *ref, dt)
         if len(vals) != 10 or not all(math.isfinite(v) for v in vals):
             return LawOutput(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 'nan_measurement')
         p = self.plant
-        r, r1, r2, r3, r4 = ref
-        # reference state from the flatness of eq. (7)
-        x3r = r + (p.I * r2 + p.mgl * math.sin(r)) / p.k
-        x4r = r1 + (p.I * r3 + p.mgl * math.cos(r) * r1) / p.k
-        e1 = x[0] - r
-        k1, k2, k3, k4, kz = self.gain
-        u_unsat = (feedforward_voltage(p, r, r1, r2, r4)
-                   - (k1 * e1 + k2 * (x[1] - r1) + k3 * (x[2] - x3r) + k4 * (x[3] - x4r) + kz * self.integral))
-        umax = p.u_max
-        saturated = abs(u_unsat) > umax
-        u = umax if u_unsat > umax else -umax if u_unsat < -umax else u_unsat
-        # conditional integration: frozen while saturated in the direction the integral pushes
-        push = -kz * e1
-        if not ((u_unsat > umax and push > 0) or (u_unsat < -umax and push < 0)):
-            lim = self.cfg.integral_limit
-            z = self.integral + e1 * dt
-            self.integral = lim if z > lim else -lim if z < -lim else z
-        d_hold = p.N * kz * self.integral      # the input disturbance the integral cancels, N*m
-        return LawOutput(u, u_unsat, saturated, 0.0, 0.0, 0.0, 0.0, 0.0, d_hold)
+        u, u_unsat, self.integral = self.voltage(x, ref, dt, self.integral)
+        d_hold = p.N * self.gain[4] * self.integral      # the input disturbance the integral cancels, N*m
+        return LawOutput(u, u_unsat, abs(u_unsat) > p.u_max, 0.0, 0.0, 0.0, 0.0, 0.0, d_hold)
