@@ -116,6 +116,19 @@ def _state(rec, since):
     return [(t, dict(zip(f, m.data))) for _, t, m in rec.snapshot() if t >= since]
 
 
+def _driving(samples, settle=0.6):
+    """The ``(tau, state)`` samples of a driving controller, less those up to ``settle`` s after a
+    tick that was not: a transient fault (this process's plant starved for ``stale_timeout``)
+    recovers by itself, and the shaper then merges back onto the reference for 0.5 s, by design."""
+    out, t_off = [], -math.inf
+    for tau, s in samples:
+        if s['fault'] != 0.0 or s['enabled'] != 1.0:
+            t_off = tau
+        elif tau - t_off > settle:
+            out.append((tau, s))
+    return out
+
+
 def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(procs):
     from std_msgs.msg import Float64MultiArray
     procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
@@ -132,7 +145,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         t_sent = time.monotonic()
         t_sent_ros = probe.node.get_clock().now().nanoseconds * 1e-9
         probe.sleep(2.6)
-        ramp = [(t - t_sent, s) for t, s in _state(state, t_sent)]
+        ramp = _driving([(t - t_sent, s) for t, s in _state(state, t_sent)])
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
         pts = [JointTrajectoryPoint(positions=[0.4]), JointTrajectoryPoint(positions=[0.6])]
         pts[0].time_from_start.sec = 0
@@ -140,7 +153,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=pts))
         t_traj = time.monotonic()
         time.sleep(2.2)
-        traj = [(t - t_traj, s) for t, s in _state(state, t_traj)]
+        traj = _driving([(t - t_traj, s) for t, s in _state(state, t_traj)])
         with plant.lock:
             x1 = plant.history[-1][1]
         skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)

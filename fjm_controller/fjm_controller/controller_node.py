@@ -622,7 +622,9 @@ class SynergeticNode(Node):
             if self._held_since is None:
                 self._held_since = now
             self._holding = True        # the fresh sample's arrival runs the tick at once
-            self._u_pub.publish(self._u_msg)
+            # no voltage now: the actuator keeps the last one (its timeout is 20 periods) and this
+            # tick's command comes with the sample, so /fjm/motor_voltage stays one per period
+            # (a second one per held tick was 130 extra in 8 s beside one busy process)
             self._state.data[10] = dt
             self._state_pub.publish(self._state)
             return
