@@ -120,10 +120,12 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
     from nodeproc import CONFIG, Probe, wait_until_driving
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
+    from fjm_description.config import load_plant_config
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     files = [CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml', CONFIG / 'pid.yaml', CONFIG / 'lqr.yaml']
-    # d acts at all times here (at rest the LQR's output is exactly 0 V, which the drive model
-    # would take for an unpowered motor: fjm_sim.plant.Plant)
-    procs.start('sim', params_files=files[:1], params={'disturbance.value': 0.0, 'drive_gates_disturbance': False})
+    target = 0.3    # rad: gravity needs a voltage there (at 0 rad the LQR's output at rest is exactly 0 V,
+    # which the sim's drive model takes for an unpowered motor that d does not act on)
+    procs.start('sim', params_files=files[:1], params={'disturbance.value': 0.0})
     ctl = procs.start('synergetic', params_files=files, params={'stale_timeout': 0.25, 'controller': 'lqr'})
     with Probe('lqr_probe') as probe:
         u = probe.subscribe('/fjm/motor_voltage', Float64)
@@ -131,14 +133,18 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
         joints = probe.subscribe('/joint_states', JointState)
         procs.wait_for(lambda: len(u) > 400, 60, 'the controller to run')
         wait_until_driving(probe, state)
-        start = joints.last().position[0]
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
+                                                        points=[JointTrajectoryPoint(positions=[target])]))
+        assert probe.wait_for(lambda: abs(joints.last().position[0] - target) < COUNT, timeout=15)
         res = probe.set_parameters('sim', {'disturbance.value': 50.0}, timeout=30.0)
         assert res[0].successful, res[0].reason
+        plant = load_plant_config()
+        u_hold = (plant.mgl * math.sin(target) - 50.0) / plant.N   # eq. (7) at rest, V
 
         def holding():
             recent = [m.data for m in u.messages()[-200:]]
-            return len(recent) == 200 and abs(sum(recent) / 200 + 50.0 / 30.0) < 0.1
+            return len(recent) == 200 and abs(sum(recent) / 200 - u_hold) < 0.1
 
         assert probe.wait_for(holding, timeout=15), 'the integral did not take the 50 N*m'
-        assert abs(joints.last().position[0] - start) < 3 * COUNT
+        assert abs(joints.last().position[0] - target) < 3 * COUNT
         assert ctl.alive()
