@@ -325,8 +325,13 @@ def test_wrong_joint_names_are_counted_and_the_loop_resumes_with_the_right_ones(
         t_w = time.monotonic()
         enc.names = ('shoulder', 'elbow')      # another robot's /joint_states on the same graph
         assert probe.wait_for(lambda: _field(state, 'fault') == 1.0, timeout=3), 'no stale fault'
-        probe.wait_for(lambda: len(u.since(t_w)) > 100, timeout=5)
-        assert all(m.data == 0.0 for _, t, m in u.snapshot() if t > t_w + 0.1)
+        # 0 V from the tick that saw the stream stale on (by content: a starved controller sees it
+        # later than stale_timeout after the switch; +50 ms for its last command still in flight)
+        i_fault = state.last().layout.dim[0].label.split(',').index('fault')
+        t_fault = next(t for _, t, m in state.since(t_w) if m.data[i_fault] == 1.0)
+        probe.wait_for(lambda: len(u.since(t_fault + 0.05)) > 100, timeout=5)
+        after = [m.data for _, t, m in u.since(t_fault + 0.05)]
+        assert len(after) > 100 and all(v == 0.0 for v in after)
         assert probe.wait_for(lambda: any(int(_values(s).get('bad_samples', 0)) > 0
                                           for s in _controller_status(diag, t_w)), timeout=3)
         enc.names = ('motor_joint', 'link_joint')  # the right joints, in another order
