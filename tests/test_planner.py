@@ -197,6 +197,19 @@ def test_min_time_is_faster_than_the_fixed_merge_on_both_steps():
         assert b['settling_time_s'] < a['settling_time_s'] - 0.02
 
 
+def test_a_law_without_feed_forward_gets_fixed_merges_in_min_time_mode():
+    """PID follows no reference acceleration: a min-time plan left it behind (0 -> pi/2 overshot to 2.2 rad).
+
+    In min-time mode it must move as in fixed mode: both steps of case 1 settle, with the
+    overshoot of its fixed-mode Table 1 row (3.4 / 1.7 %) and the link never past 1.1 x pi/2.
+    """
+    fast, fixed = case1('pid'), case1('pid', mode='fixed')
+    for a, b in zip(fast.metrics['segments'], fixed.metrics['segments']):
+        assert a['settling_time_s'] is not None and a['overshoot_pct'] < 5.0
+        assert a['settling_time_s'] == pytest.approx(b['settling_time_s'], abs=0.0025)
+    assert np.abs(fast.data['x1']).max() < 1.1 * math.pi / 2 and fast.faults == 0
+
+
 # --- no divergence -------------------------------------------------------------------------
 
 def closed_loop(true_plant, model, steps, duration, initial, controller='synergetic', d=50.0, gains=MIN_TIME):

@@ -33,6 +33,7 @@ from fjm_description.config import default_parameters
 
 from . import montecarlo
 from .batch import available_controllers, simulate
+from .loop import NO_FEEDFORWARD
 from .metrics import table1_markdown
 
 #: Physical limit of case 1 (paper-notes.md): s into the 2 % band and staying there, s exactly at rest.
@@ -64,6 +65,8 @@ def table1_runs(controllers: Sequence[str], modes: Sequence[str]) -> list[tuple[
     out = []
     for mode in modes:
         for name in controllers:
+            if mode == 'min-time' and name in NO_FEEDFORWARD:
+                continue        # planned as fixed: the row would repeat the fixed one
             try:
                 kw = _experiment_args(name, mode)
             except ValueError:
@@ -247,7 +250,9 @@ def write_report(out: Path, runs, mc: Mapping, curves: Mapping, errors, options:
           table1_with_limit(runs),
           '',
           'The physical limit: minimum-time optimal control of eq. (7) with |u| ≤ 12 V and d known '
-          '(bang-bang, 3 switches; shared/paper-notes.md). No controller with feedback margin reaches it.',
+          '(bang-bang, 3 switches; shared/paper-notes.md). No controller with feedback margin reaches it. '
+          f'{", ".join(NO_FEEDFORWARD)}: no reference feed-forward, so min-time mode plans its merges as fixed '
+          '(a min-time plan leaves it behind and it diverged).',
           '',
           cost_table(runs),
           '',

@@ -742,6 +742,7 @@ class SynergeticNode(Node):
             rephases=self.rephases, references=self.references,
             references_rejected=self.references_rejected, reference_clamps=self.loop.reference_clamps,
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,
+            shaper_mode=self.loop.shaper.mode,
             trajectories_stretched=self.loop.shaper.stretched_trajectories,
             last_stretch_factor=self.loop.shaper.last_stretch)
         self._period_max = 0.0

@@ -20,6 +20,9 @@ from .synergetic import SynergeticLaw
 from .trajectories import ReferenceSample
 
 CONTROLLERS = ('synergetic', 'synergetic-nonadaptive', 'pid', 'lqr')
+#: laws without the reference's acceleration and jerk in their feed-forward: min-time mode
+#: plans their merges as ``fixed`` (:attr:`ReferenceShaper.min_time_capable`)
+NO_FEEDFORWARD = ('pid',)
 
 
 class LoopOutput(NamedTuple):
@@ -95,6 +98,7 @@ class ControlLoop:
         if name not in CONTROLLERS:
             raise ValueError(f'controller = {name!r} is not one of {", ".join(CONTROLLERS)}')
         self.controller = name
+        self.shaper.min_time_capable = name not in NO_FEEDFORWARD
         if name == 'lqr':
             self.lqr.gain       # designed now (python-control), not in the first tick
         self._apply_law_gains()

@@ -75,6 +75,11 @@ class ReferenceShaper:
         planner's feed-forward voltage includes (default: 0)
     """
 
+    #: False for a law without the reference's acceleration and jerk in its feed-forward (PID):
+    #: a min-time plan spends the voltage such a law needs to catch up, and it diverges
+    #: (0 -> pi/2 overshot to 2.2 rad, then limit faults), so it gets ``fixed`` merges instead
+    min_time_capable = True
+
     def __init__(self, cfg: ShaperConfig, plant: Optional[PlantConfig] = None,
                  disturbance: Optional[Callable[[], float]] = None):
         self.cfg = cfg
@@ -131,7 +136,7 @@ class ReferenceShaper:
             else:
                 c0 = None
         if c0 is not None:
-            if self.cfg.mode == 'min-time':
+            if self.mode == 'min-time':
                 self._plan = self._plan_min_time(c0, raw)
             else:
                 self._plan = self._plan_within_limits(c0)
@@ -176,6 +181,11 @@ class ReferenceShaper:
         return best
 
     # -- min-time planner -----------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        """The mode in force: ``cfg.mode``, but ``fixed`` for a law that is not :attr:`min_time_capable`."""
+        return self.cfg.mode if self.min_time_capable else 'fixed'
+
     def voltage_limit(self) -> float:
         """V: the feed-forward voltage a min-time plan may use, ``u_max - voltage_margin`` (>= 0)."""
         return max(self.plant.u_max - self.cfg.voltage_margin, 0.0)
@@ -197,7 +207,7 @@ class ReferenceShaper:
         accelerations / f^2). :attr:`stretched_trajectories` counts them and
         :attr:`last_stretch` keeps f; the controller's /diagnostics report both.
         """
-        if self.cfg.mode != 'min-time' or not self.cfg.enabled:
+        if self.mode != 'min-time' or not self.cfg.enabled:
             return traj
         factor = stretch_factor(traj, self.plant, self.disturbance(), self.voltage_limit(),
                                 self.cfg.max_velocity)
