@@ -330,10 +330,6 @@ def _case1_floors(seg):
 
 
 @needs_qemu
-@pytest.mark.skipif(os.environ.get('FJM_QEMU_CASE1') != '1',
-                    reason='case 1 through QEMU has not yet met the floors on this machine (runs hit by freezes '
-                           'of the machine, or fjm-run timing out under load; fjm_bridge/README.md, "Case 1 '
-                           'through QEMU"): opt in with FJM_QEMU_CASE1=1 until it does, so that CI is not flaky')
 def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_path, built):
     pytest.importorskip('rclpy')
     sys.path.insert(0, str(Path(__file__).resolve().parent))
