@@ -30,6 +30,7 @@ setup(
             'fjm-report = fjm_controller.report:main',
             'fjm-run = fjm_controller.runner:main',
             'fjm-compare = fjm_controller.compare:main',
+            'fjm-composed = fjm_controller.composed:main',
         ],
     },
 )

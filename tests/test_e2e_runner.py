@@ -50,9 +50,9 @@ def _kill_left_over(out: Path) -> None:
             pass
 
 
-def _run_once(out: Path) -> dict:
+def _run_once(out: Path, extra=()) -> dict:
     cmd = [str(RUN), '--scenario', 'paper-step', '--duration', str(DURATION), '--disturbance', str(D),
-           '--out', str(out)]
+           '--out', str(out), *extra]
     with FreezeMonitor(0.003) as monitor:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 start_new_session=True)

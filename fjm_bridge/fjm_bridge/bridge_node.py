@@ -124,8 +124,9 @@ def link_config(params: dict) -> LinkConfig:
 class BridgeNode(Node):
     """See the module docstring."""
 
-    def __init__(self):
-        super().__init__('serial_bridge')
+    def __init__(self, **node_options):
+        # node_options (e.g. cli_args) for fjm-composed, which runs this node beside another in one process
+        super().__init__('serial_bridge', **node_options)
         names = ENCODER_NAMES + tuple(BRIDGE_PARAMETERS)
         self.params = declare_parameters(self, names, specs=BRIDGE_PARAMETERS)
         for name in unknown_overrides(self, known=('disturbance',)):

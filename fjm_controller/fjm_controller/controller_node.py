@@ -186,8 +186,9 @@ def _time_s(t) -> float:
 class SynergeticNode(Node):
     """The controller; see the module docstring for the ROS interface."""
 
-    def __init__(self):
-        super().__init__('synergetic')
+    def __init__(self, **node_options):
+        # node_options (e.g. cli_args) for fjm-composed, which runs this node beside another in one process
+        super().__init__('synergetic', **node_options)
         names = tuple(default_parameters()) + tuple(CONTROLLER_PARAMETERS)
         self.params = declare_parameters(self, names, specs=CONTROLLER_PARAMETERS)
         msg = _extra_check(self.get_parameter('estimator.kind'))

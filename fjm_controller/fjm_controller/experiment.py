@@ -291,7 +291,8 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                    shaper_mode: str | None = None, duration: float | None = None,
                    parameters: Mapping[str, Any] | None = None,
                    out_dir: str | Path | None = None, plots: bool = True,
-                   profile_ticks: bool = False, limits: bool = True) -> RunResult:
+                   profile_ticks: bool = False, limits: bool = True, command_delay: float = 0.0,
+                   delay_compensation: bool = False) -> RunResult:
     """Run a scenario in closed loop and evaluate it; optionally write run.csv, metrics.json, PNGs.
 
     Parameters
@@ -312,6 +313,11 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
     profile_ticks : record the wall time of every ``ControlLoop.step``
     limits : the URDF's end stops in the plant and soft limits in the loop, as the live stack has
         them; False: the paper's model, unbounded
+    command_delay : s from a sample to the moment its command reaches the motor (the sample ->
+        command latency of a live stack); 0: the command acts at the sample instant, as in the paper
+    delay_compensation : tell the loop the delay (``ControlLoop.delay_compensation``): the observer
+        then follows the delayed inputs and the law acts on the state predicted for the moment
+        the command takes effect
 
     Raises
     ------
@@ -358,6 +364,12 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
     motor_enc = Encoder.from_config(plant_cfg.motor_encoder)
     loop = ControlLoop(plant_cfg, gains, controller=controller, pid=pid_cfg, estimator=est, lqr=lqr_cfg,
                        limits=limits)
+    if not (math.isfinite(command_delay) and 0.0 <= command_delay <= 0.05):
+        raise ScenarioError(f'option: command_delay = {command_delay} s must be in [0, 0.05]')
+    if delay_compensation:
+        loop.delay_compensation = command_delay
+    delayed: list = []          # (time it takes effect, V) of commands not yet on the motor
+    u_motor = 0.0
     x0 = plant.x
     if measurement == 'encoder':
         loop.reset(link_angle=link_enc.measure(x0[0]), motor_angle=motor_enc.measure(x0[2]))
@@ -395,7 +407,19 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                    xh[0], xh[1], xh[2], xh[3], out.u, out.u_unsat, float(out.saturated),
                    plant.disturbance_applied(t, out.u), out.d_hat, out.psi1, out.psi2, out.psi3)
         if k < n:
-            plant.step(out.u, dt)
+            if not command_delay:
+                plant.step(out.u, dt)
+                continue
+            # the command reaches the motor command_delay after its sample; the one before stays on
+            delayed.append((t + command_delay, out.u))
+            t_now = t
+            while delayed and delayed[0][0] < t + dt:
+                t_eff, u_next = delayed.pop(0)
+                if t_eff > t_now:
+                    plant.step(u_motor, t_eff - t_now)
+                    t_now = t_eff
+                u_motor = u_next
+            plant.step(u_motor, t + dt - t_now)
 
     data = {c: rows[:, i] for i, c in enumerate(CSV_COLUMNS)}
     data['u_max'] = plant_cfg.u_max
@@ -410,7 +434,8 @@ def run_experiment(scenario: str | Path | Mapping | Scenario, *, controller: str
                'control_period_s': dt, 'substeps': SUBSTEPS, 'disturbance': sc.disturbance_spec,
                'friction': sc.friction_spec, 'initial_state': list(sc.initial_state),
                'trajectory': sc.trajectory_spec, 'source': sc.source, 'faults': faults,
-               'saturated_ticks': int(np.nansum(data['saturated']))}
+               'saturated_ticks': int(np.nansum(data['saturated'])),
+               'command_delay_s': command_delay, 'delay_compensation': bool(delay_compensation)}
     result_metrics['run'] = options   # an extra key: how the numbers were obtained
 
     res = RunResult(sc, options, data, result_metrics, faults=faults, tick_seconds=ticks)
@@ -475,6 +500,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='dotted parameter override, e.g. synergetic.K=-60 (repeatable)')
     p.add_argument('--out', metavar='DIR', help='output folder (default out/<scenario>)')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    p.add_argument('--delay', type=float, default=0.0, metavar='MS',
+                   help='sample -> command delay injected before the motor, ms (0-50; default 0)')
+    p.add_argument('--compensate', action='store_true',
+                   help='compensate the --delay in the observer (predict to when the command acts)')
     p.add_argument('--list', action='store_true', help='list the named scenarios and exit')
     return p
 
@@ -514,7 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              shaper=False if args.no_shaper else None, shaper_mode=args.shaper_mode,
                              duration=args.duration,
                              parameters=_parse_params(args.param), out_dir=out_dir,
-                             plots=not args.no_plots)
+                             plots=not args.no_plots, command_delay=args.delay * 1e-3,
+                             delay_compensation=args.compensate)
         wall = time.perf_counter() - t0
     except ScenarioError as exc:
         print(f'fjm-experiment: error: {exc}', file=sys.stderr)

@@ -83,6 +83,9 @@ class ControlLoop:
         self.pid = PidController(plant, self.pid_config)
         self.lqr = LqrController(plant, lqr or LqrConfig(), gains.control_period)
         self.set_controller(controller)
+        #: s from a sample to the moment its command reaches the motor, compensated if > 0 (see
+        #: :meth:`_delayed_estimate`); 0: the command acts at the sample instant (the paper's loop)
+        self.delay_compensation = 0.0
         self.reset(0.0, 0.0)
 
     #: s: the sim and the MCU cut the motor to 0 V this long after the last command
@@ -156,6 +159,7 @@ class ControlLoop:
         self._t = 0.0
         self._stalled = False
         self._x_hat = (link_angle, 0.0, motor_angle, 0.0)
+        self._commands = []         # (loop time it takes effect, V), with delay_compensation
 
     def recover(self, link_angle: float, motor_angle: float, link_velocity: float,
                 motor_velocity: float) -> None:
@@ -175,6 +179,7 @@ class ControlLoop:
         accel = (p.k * (motor_angle - link_angle) - p.mgl * math.sin(link_angle)) / p.I   # eq. (7), link line
         self.shaper.restart(ReferenceSample(link_angle, link_velocity, accel))
         self._u_prev = 0.0
+        self._commands = []
         self._stalled = False
         self._x_hat = (link_angle, link_velocity, motor_angle, motor_velocity)
 
@@ -245,6 +250,8 @@ class ControlLoop:
             self._stalled = True
         elif not fresh and hasattr(self.estimator, 'predict'):
             x = self.estimator.predict(self._u_prev, dt)
+        elif self.delay_compensation and hasattr(self.estimator, 'predict'):
+            x = self._delayed_estimate(y1, y3, dt)
         else:
             x = self.estimator.update(y1, y3, self._u_prev, dt)
         self._x_hat = x
@@ -271,8 +278,43 @@ class ControlLoop:
         if out.fault:
             return self._fault(out.fault, x, shaped)
         self._u_prev = out.u
+        if self.delay_compensation:
+            self._commands.append((self._t + self.delay_compensation, out.u))
         return LoopOutput(out.u, out.u_unsat, out.saturated, out.psi1, out.psi2, out.psi3,
                           out.phi1, out.phi2, out.d_hat, x[0] - shaped[0], x, shaped, '')
+
+    def _delayed_estimate(self, y1: float, y3: float, dt: float) -> tuple:
+        """The state when this tick's command will reach the motor, ``delay_compensation`` s from now.
+
+        With a sample -> command delay the motor gets each command late, so over the last period
+        it still ran on earlier ones: the observer follows those inputs piece by piece (predicting
+        up to each change, correcting with the angles at the end), and then predicts the state
+        over the delay with the commands already on their way (eq. (7) with the observer's d).
+        The law acts on that predicted state. The observer itself keeps the estimate at the
+        sample instant. Departure: the paper's loop has no delay.
+        """
+        est = self.estimator
+        t0, t1 = self._t, self._t + dt
+        cmds = self._commands
+        u, t = 0.0, t0
+        while cmds and cmds[0][0] <= t0:            # what was on the motor at the last sample
+            u = cmds.pop(0)[1]
+        u_at_start = u
+        pending = [c for c in cmds if c[0] < t1]
+        for t_eff, u_next in pending:
+            est.predict(u, t_eff - t)
+            t, u = t_eff, u_next
+        est.update(y1, y3, u, t1 - t)
+        saved = list(est._z)
+        t = t1
+        for t_eff, u_next in (c for c in cmds if c[0] >= t1):
+            est.predict(u, t_eff - t)
+            t, u = t_eff, u_next
+        x = est.predict(u, t1 + self.delay_compensation - t) if t1 + self.delay_compensation > t else \
+            tuple(est._z[:4])
+        est._z = saved
+        cmds.insert(0, (t0, u_at_start))            # still on at the next sample, if nothing came
+        return x
 
     def _drive_off_input(self) -> float:
         """The voltage that tells the observer the drive is off, V.

@@ -7,7 +7,9 @@ What it does, in order:
    while on loopback, and a ``ROS_DOMAIN_ID`` (the caller's, else a free one it claims).
 2. Starts the recorder (``fjm-record``, MCAP bag in ``OUT/bag``), the controller
    (``synergetic``), then the plant (``sim``, or ``serial_bridge`` with ``--hardware PORT``),
-   each with the YAML configs of fjm_description (``--ros-args --params-file ...``).
+   each with the YAML configs of fjm_description (``--ros-args --params-file ...``). With
+   ``--composed`` the plant and the controller are one process, ``fjm-composed``, in the
+   controller's role (same parameters per node; the sample -> command hop stays in the process).
 3. Waits until the loop is live and the bag will hold the whole run: the controller drives
    the motor (``/fjm/controller_state``: enabled, no fault — a transient fault of a start-up
    stall clears by itself while the plant still rests; a latched one ends the start) and the recorder reports
@@ -35,6 +37,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -55,6 +58,7 @@ EXECUTABLES = {
     'bridge': ('fjm_bridge', 'serial_bridge'),
     'controller': ('fjm_controller', 'synergetic'),
     'setpoint': ('fjm_controller', 'setpoint'),
+    'composed': ('fjm_controller', 'fjm-composed'),
 }
 
 #: Scenario names the setpoint node plays as built-in profiles (the rest are YAML scenario files).
@@ -541,6 +545,14 @@ class Runner:
             sp_params['profile_file'] = s.profile_file
         cmds['setpoint'] = find_executable(*EXECUTABLES['setpoint']) + ros_args(
             [files['synergetic'], *extra], sp_params)
+        if a.composed:
+            # one process (fjm-composed) for the plant and the controller, same arguments per node;
+            # it takes the controller's role (its log, its crash check) and the plant is not started
+            plant = cmds.pop('bridge' if a.hardware else 'sim')
+            ctl = cmds['controller']
+            cmds['controller'] = find_executable(*EXECUTABLES['composed']) + [
+                f'--plant-args={shlex.join(plant[plant.index("--ros-args"):])}',
+                f'--controller-args={shlex.join(ctl[ctl.index("--ros-args"):])}']
         return cmds
 
     def _prepare_out(self) -> None:
@@ -651,7 +663,8 @@ class Runner:
                    and bool(probe.subscriber_nodes('/fjm/reference') - {'fjm_recorder'}), timeout)
         probe.watch('/joint_states', JointState)
         probe.watch('/fjm/controller_state', Float64MultiArray)
-        self._start(plant, cmds[plant], env)
+        if plant in cmds:  # else fjm-composed (in the controller's role) runs it
+            self._start(plant, cmds[plant], env)
         self._wait(f'/joint_states from the {plant}', lambda: probe.count.get('/joint_states', 0) > 0, timeout)
         probe.unwatch('/joint_states')
         self._wait('the controller to close the loop (controller_state enabled)',
@@ -768,6 +781,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='the setpoint node waits this long before its first message (DDS discovery)')
     p.add_argument('--tail', type=float, default=0.3, metavar='S',
                    help='recording past the end of the run, s')
+    p.add_argument('--composed', action='store_true',
+                   help='run the plant (sim or bridge) and the controller as two nodes in one process '
+                        '(fjm-composed, one executor; its log is logs/controller.log) for a lower '
+                        'sample -> command latency')
     p.add_argument('--no-report', action='store_true', help='record only')
     p.add_argument('-q', '--quiet', action='store_true', help='print the summary only')
     return p

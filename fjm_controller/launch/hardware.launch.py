@@ -2,6 +2,7 @@
 
     ros2 launch fjm_controller hardware.launch.py port:=/dev/ttyACM0
     ros2 launch fjm_controller hardware.launch.py port:=/dev/ttyACM0 profile:=paper-cosine record:=true
+    ros2 launch fjm_controller hardware.launch.py port:=/dev/ttyACM0 composed:=true   # one process
 
 The bridge keeps the topic contract of the sim (``/joint_states`` in, ``/fjm/motor_voltage`` out),
 so the controller and the setpoint are the same nodes as in sim.launch.py. Parameters come from
@@ -10,7 +11,7 @@ the YAML files of fjm_description (share/fjm_description/config).
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -32,18 +33,29 @@ def generate_launch_description():
                                           'constant | yaml'),
         DeclareLaunchArgument('profile_file', default_value='',
                               description='YAML profile for profile:=yaml'),
+        DeclareLaunchArgument('composed', default_value='false',
+                              description='run the plant and the controller as two nodes in one process '
+                                          '(fjm-composed: one executor, lower sample -> command latency)'),
         DeclareLaunchArgument('record', default_value='false',
                               description='also record every contract topic with fjm-record (MCAP)'),
         DeclareLaunchArgument('bag', default_value='fjm_bag',
                               description='bag directory for record:=true (must not exist)'),
     ]
 
+    separate = UnlessCondition(LaunchConfiguration('composed'))
     bridge = Node(
-        package='fjm_bridge', executable='serial_bridge', output='screen',
+        package='fjm_bridge', executable='serial_bridge', output='screen', condition=separate,
         parameters=[plant, synergetic, {'port': LaunchConfiguration('port')}])
     controller = Node(
-        package='fjm_controller', executable='synergetic', output='screen',
+        package='fjm_controller', executable='synergetic', output='screen', condition=separate,
         parameters=[plant, synergetic, pid, {'controller': LaunchConfiguration('controller')}])
+    # composed:=true: the same two nodes (/serial_bridge, /synergetic) in one process
+    composed = Node(
+        package='fjm_controller', executable='fjm-composed', output='screen',
+        condition=IfCondition(LaunchConfiguration('composed')),
+        parameters=[plant, synergetic, pid],
+        arguments=[['--hardware=', LaunchConfiguration('port')],
+                   ['--controller-args=--ros-args -p controller:=', LaunchConfiguration('controller')]])
     setpoint = Node(
         package='fjm_controller', executable='setpoint', output='screen',
         parameters=[synergetic, {'profile': LaunchConfiguration('profile'),
@@ -53,4 +65,4 @@ def generate_launch_description():
         arguments=['-o', LaunchConfiguration('bag')],
         condition=IfCondition(LaunchConfiguration('record')))
 
-    return LaunchDescription(args + [recorder, bridge, controller, setpoint])
+    return LaunchDescription(args + [recorder, bridge, controller, composed, setpoint])

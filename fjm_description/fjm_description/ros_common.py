@@ -18,7 +18,8 @@ to the plain modules. The API is kept stable for every node:
   layout of ``/fjm/controller_state`` and ``/fjm/sim/true_state``.
 * :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
   an executor and SIGINT/SIGTERM handling so a stopped node exits 0;
-  :func:`run_node` -- the ``main`` of every node, built on them.
+  :func:`run_node` -- the ``main`` of every node, built on them; :func:`run_nodes` -- several
+  nodes in one process under one executor (``fjm-composed``).
 * :func:`set_realtime_priority` -- SCHED_FIFO for every thread of the node, if allowed.
 * :func:`unknown_overrides` -- ``-p`` names a node does not have (to warn about typos).
 * :class:`ParamSpec`, :func:`validation_message` -- a node's own parameters.
@@ -92,6 +93,17 @@ def joint_state_msg(stamp, link_angle: float, motor_angle: float, link_velocity:
 
 
 # --- QoS ------------------------------------------------------------------------------------
+
+# QoS of the two loop topics, decided from the link faults measured across hosts
+# (scripts/multihost.py, README "Across hosts"): /joint_states and /fjm/motor_voltage are
+# PUBLISHED reliable keep-last 10 and SUBSCRIBED in the loop best effort keep-last 1.
+# * A reliable keep-last writer never blocks: a partitioned or slow reliable reader (the log
+#   host's recorder) loses the oldest samples, the loop does not wait for it (a 300 ms log
+#   partition: no controller fault), and the recorder gets the repairs the history still holds.
+# * In the loop a lost datagram is not repaired: a repaired sample would come a period or more
+#   late, i.e. stale, and queue ahead of the fresh one. The controller's observer predicts over a
+#   missing sample (predicted_ticks), the sim or the MCU keeps the last voltage for one more
+#   period, and its command timeout (50 ms) ends a longer outage in 0 V.
 
 #: Every publisher of the stack: what ``ros2 topic echo`` and ``ros2 bag record`` expect by default.
 PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -517,6 +529,18 @@ def run_node(name: str, make_node: Callable[[], Any], args=None,
     node has it, the SCHED_FIFO priority. ``on_stop(node)`` runs before the node is
     destroyed, while the context is still valid (e.g. the controller's last 0 V).
     """
+    return run_nodes(name, [(make_node, on_stop)], args)
+
+
+def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Callable[[Any], None]]]],
+              args=None) -> int:
+    """Run several nodes in one process under ONE executor until SIGINT/SIGTERM (``fjm-composed``).
+
+    ``makers`` is a list of ``(make_node, on_stop)``; the nodes are made in this order and
+    stopped in the reverse order, each ``on_stop(node)`` (or None) before it is destroyed. The
+    first node's ``params['executor']`` picks the executor; the highest ``realtime_priority``
+    of the nodes is the process's SCHED_FIFO priority. Exit status as :func:`run_node`.
+    """
     import gc
     import sys
     from rclpy.signals import SignalHandlerOptions
@@ -526,13 +550,17 @@ def run_node(name: str, make_node: Callable[[], Any], args=None,
         print(f'{name}: {exc}', file=sys.stderr)
         return 2
     stop = StopSignal()
-    node = None
+    nodes: list[tuple[Any, Optional[Callable[[Any], None]]]] = []
     try:
-        node = make_node()
-        executor = make_executor(node.params['executor'])
-        executor.add_node(node)
-        if 'realtime_priority' in node.params:
-            node.get_logger().info(set_realtime_priority(node.params['realtime_priority']))
+        for make_node, on_stop in makers:
+            nodes.append((make_node(), on_stop))
+        params = [getattr(n, 'params', {}) for n, _ in nodes]
+        executor = make_executor(params[0].get('executor', 'events'))
+        for node, _ in nodes:
+            executor.add_node(node)
+        priorities = [p['realtime_priority'] for p in params if 'realtime_priority' in p]
+        if priorities:
+            nodes[0][0].get_logger().info(set_realtime_priority(max(priorities)))
         # what start-up allocated (imports, rclpy, numpy) leaves the collector's generations, so
         # a full collection walks only what the node allocates while running: no ms-long pauses
         gc.collect()
@@ -545,7 +573,7 @@ def run_node(name: str, make_node: Callable[[], Any], args=None,
     except KeyboardInterrupt:
         return 0
     finally:
-        if node is not None:
+        for node, on_stop in reversed(nodes):
             if on_stop is not None:
                 try:
                     on_stop(node)
@@ -560,5 +588,5 @@ __all__ = [
     'PUBLISHER_QOS', 'LATEST_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
     'attach_parameter_validation', 'Diagnostics', 'make_executor', 'set_realtime_priority', 'StopSignal',
-    'spin_until_stopped', 'run_node',
+    'spin_until_stopped', 'run_node', 'run_nodes',
 ]

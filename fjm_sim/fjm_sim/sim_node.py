@@ -156,8 +156,9 @@ def disturbance_spec(params: dict) -> dict:
 class SimNode(Node):
     """The plant in real time; see the module docstring for topics and parameters."""
 
-    def __init__(self):
-        super().__init__('sim')
+    def __init__(self, **node_options):
+        # node_options (e.g. cli_args) for fjm-composed, which runs this node beside another in one process
+        super().__init__('sim', **node_options)
         self.params = declare_parameters(self, PLANT_NAMES + tuple(SIM_PARAMETERS), specs=SIM_PARAMETERS)
         for name in unknown_overrides(self):
             self.get_logger().warn(f'ignoring parameter {name!r}: the sim has no such parameter')
