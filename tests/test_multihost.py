@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,10 +25,11 @@ import pytest
 pytest.importorskip('rclpy')
 from fjm_bridge.testing import FreezeMonitor  # noqa: E402
 
-# Opt-in until it has passed on a quiet machine: on the shared VM it was written on (load average
-# 10-24 from other jobs) the stack took up to 100 s to come up in the namespaces, past the ~3 min budget.
-pytestmark = pytest.mark.skipif(os.environ.get('FJM_TEST_MULTIHOST') != '1',
-                                reason='multi-host test is opt-in: FJM_TEST_MULTIHOST=1 (needs root)')
+# Part of `make test` since it passed beside busy processes (6 of 6 on 2026-12-17: quiet, beside one
+# and beside two, 43-48 s each). Network namespaces need root and iproute2; the script exits 77
+# when the kernel refuses them (e.g. a container without CAP_NET_ADMIN), and the test skips then.
+pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which('ip') is None,
+                                reason='the multi-host test needs root and iproute2 (ip netns)')
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / 'scripts' / 'multihost.py'
