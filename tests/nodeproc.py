@@ -84,6 +84,33 @@ def node_command(executable: str | Sequence[str], args: Sequence[str] = (),
     return argv
 
 
+def run_to_end(cmd: Sequence[str], timeout: float, stop: int = signal.SIGINT,
+               grace: float = 30.0) -> tuple[subprocess.Popen, str, bool]:
+    """Run ``cmd`` in its own process group to its end; always reaped.
+
+    After ``timeout`` s it gets ``stop`` (its own clean-up: nodes stopped, bag closed), after
+    ``grace`` s more its group is killed. Returns (the process, its stdout+stderr, timed out).
+    """
+    proc = subprocess.Popen(list(cmd), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    timed_out = False
+    try:
+        stdout, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        timed_out = True
+        proc.send_signal(stop)
+        try:
+            stdout, _ = proc.communicate(timeout=grace)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            stdout, _ = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc, stdout, timed_out
+
+
 class NodeProcess:
     """A node process in its own process group, logging to ``log_path``."""
 

@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 
@@ -30,6 +27,7 @@ from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from fjm_bridge.testing import EmulatorProcess, FreezeMonitor  # noqa: E402
+from nodeproc import run_to_end  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 
@@ -54,21 +52,7 @@ def _run(workdir: Path, emu_args) -> dict:
             FreezeMonitor(0.02) as monitor:
         cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
                '--out', str(out)]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                start_new_session=True)
-        try:
-            stdout, _ = proc.communicate(timeout=150)
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGINT)
-            try:
-                stdout, _ = proc.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                stdout, _ = proc.communicate()
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        proc, stdout, _ = run_to_end(cmd, 150)
         emu.flush_logs()
         tx = emu.tx_states()
         stats = emu.stats()

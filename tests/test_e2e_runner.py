@@ -25,6 +25,7 @@ from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from fjm_bridge.testing import FreezeMonitor  # noqa: E402
+from nodeproc import run_to_end  # noqa: E402
 from fjm_controller.recorder import CONTRACT_TOPICS  # noqa: E402
 
 RUN = Path(sys.executable).parent / 'fjm-run'
@@ -54,23 +55,13 @@ def _run_once(out: Path, extra=()) -> dict:
     cmd = [str(RUN), '--scenario', 'paper-step', '--duration', str(DURATION), '--disturbance', str(D),
            '--out', str(out), *extra]
     with FreezeMonitor(0.003) as monitor:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                start_new_session=True)
         try:
-            stdout, _ = proc.communicate(timeout=170)
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGINT)  # the runner stops its nodes and closes the bag
-            try:
-                stdout, _ = proc.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                stdout, _ = proc.communicate()
-            pytest.fail(f'fjm-run did not finish in time:\n{stdout}')
+            # after 170 s: SIGINT, the runner stops its nodes and closes the bag
+            proc, stdout, timed_out = run_to_end(cmd, 170)
         finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
             _kill_left_over(out)
+        if timed_out:
+            pytest.fail(f'fjm-run did not finish in time:\n{stdout}')
     return {'rc': proc.returncode, 'stdout': stdout, 'out': out, 'freezes': monitor.freezes}
 
 

@@ -24,6 +24,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 from fjm_bridge.testing import FreezeMonitor  # noqa: E402
+from nodeproc import run_to_end  # noqa: E402
 
 # Part of `make test` since it passed beside busy processes (6 of 6 on 2026-12-17: quiet, beside one
 # and beside two, 43-48 s each). Network namespaces need root and iproute2; the script exits 77
@@ -50,21 +51,8 @@ def _run(tmp: Path, args) -> dict:
            '--startup-timeout', '100',
            '--json', str(js), *args]
     with FreezeMonitor(0.003) as monitor:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                start_new_session=True)
-        try:
-            stdout, _ = proc.communicate(timeout=240)
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGTERM)   # the script stops its nodes and removes the namespaces
-            try:
-                stdout, _ = proc.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                stdout, _ = proc.communicate()
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        # after 240 s: SIGTERM, the script stops its nodes and removes the namespaces
+        proc, stdout, _ = run_to_end(cmd, 240, stop=signal.SIGTERM)
     left = _namespaces_of(proc.pid)
     for ns in left:   # the script was killed outright: do what its clean-up would have done
         subprocess.run(['ip', 'netns', 'del', ns], capture_output=True)
