@@ -140,8 +140,12 @@ def test_sigint_stops_both_nodes_cleanly(composed):
     proc.signal_group(signal.SIGINT)
     assert proc.proc.wait(timeout=20) == 0, proc.log()
     names = probe.node.get_node_names_and_namespaces
-    assert probe.wait_for(lambda: not {'sim', 'synergetic'} & {n for n, _ in names()}, 10), \
-        'a node of the stopped process is still on the graph'
+    # a clean exit announces that its participant left; if that datagram is lost (a starved
+    # probe's socket buffer can overflow), the others drop the participant when its lease ends,
+    # 20 s after its last announcement (Fast DDS's default): beside one busy process the nodes
+    # were still on the probe's graph 10 s after the exit
+    assert probe.wait_for(lambda: not {'sim', 'synergetic'} & {n for n, _ in names()}, 30), \
+        'a node of the stopped process is still on the graph 30 s after it exited'
 
 
 def test_a_disabled_controller_in_the_composed_process_holds_zero_volts(composed):

@@ -166,29 +166,40 @@ def test_stretch_factor_of_a_hopeless_offset_is_bounded():
 _RUNS = {}
 
 
-def case1(controller='synergetic', mode='min-time'):
-    key = (controller, mode)
+def case1(controller='synergetic', mode='min-time', k1=None):
+    key = (controller, mode, k1)
     if key not in _RUNS:
         _RUNS[key] = run_experiment('paper-step', controller=controller, measurement='encoder',
-                                    shaper_mode=mode, plots=False)
+                                    shaper_mode=mode, plots=False,
+                                    parameters=None if k1 is None else {'synergetic.k1': k1})
     return _RUNS[key]
 
 
-@pytest.mark.parametrize('controller', ['synergetic', 'lqr'])
-def test_min_time_case1_settles_within_the_targets(controller):
+#: 1/s: the reaching law's linear gain (eq. (10)) for min-time moves; the paper's 100 lets d_hat reach
+#: only 11 of the 50 N*m by the end of a 0.31 s move, and the link overshoots by 0.53 %
+MIN_TIME_K1 = 200.0
+
+
+@pytest.mark.parametrize('controller, k1', [('synergetic', MIN_TIME_K1), ('lqr', None)])
+def test_min_time_case1_settles_within_the_targets(controller, k1):
     """Encoders + Kalman observer, d = 50 N*m, 12 V: Ts <= 0.34 / 0.39 s (about 1.2 x the limit 0.270 / 0.324 s)."""
-    res = case1(controller)
+    res = case1(controller, k1=k1)
     m = res.metrics
     seg = m['segments']
     assert seg[0]['settling_time_s'] <= 0.34 and seg[1]['settling_time_s'] <= 0.39
     for s in seg:
         assert abs(s['steady_state_error_rad']) <= COUNT
+        assert s['overshoot_pct'] <= 0.5
     assert m['max_abs_u_V'] <= 12.0 and m['u_total_variation_V'] <= 200.0
     assert res.options['saturated_ticks'] == 0 and res.faults == 0
-    # overshoot: the LQR keeps the 0.5 % target; the adaptive law, whose d_hat has reached only
-    # about 11 of the 50 N*m when the faster move arrives, overshoots the first step by 0.52 %
-    limit = 0.5 if controller == 'lqr' else 0.6
-    assert max(s['overshoot_pct'] for s in seg) <= limit
+
+
+def test_a_faster_reaching_law_takes_the_min_time_overshoot_back_at_the_same_speed():
+    """The paper's k1 = 100 against 200: d_hat follows d faster, so the link rests less far past the target."""
+    paper, fast = case1().metrics['segments'], case1(k1=MIN_TIME_K1).metrics['segments']
+    assert fast[0]['overshoot_pct'] < paper[0]['overshoot_pct'] - 0.03
+    for a, b in zip(paper, fast):
+        assert b['settling_time_s'] == pytest.approx(a['settling_time_s'], abs=0.005)
 
 
 def test_min_time_is_faster_than_the_fixed_merge_on_both_steps():

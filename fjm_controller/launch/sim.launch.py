@@ -27,7 +27,7 @@ def generate_launch_description():
 
     args = [
         DeclareLaunchArgument('controller', default_value='synergetic',
-                              description='synergetic | synergetic-nonadaptive | pid'),
+                              description='synergetic | synergetic-nonadaptive | pid | lqr'),
         DeclareLaunchArgument('profile', default_value='paper-step',
                               description='setpoint profile: paper-step | paper-cosine | smooth-steps | '
                                           'constant | yaml'),
