@@ -108,9 +108,11 @@ def test_sim_clamps_commands_and_applies_zero_for_nan(procs):
     with Probe('clamp_probe') as probe:
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         pub = probe.publisher('/fjm/motor_voltage', Float64)
-        procs.wait_for(lambda: len(true) > 10 and pub.get_subscription_count() > 0, 60, 'the sim to run')
+        procs.wait_for(lambda: pub.get_subscription_count() > 0, 60, 'the sim to subscribe')
         command = Float64(data=0.0)
         probe.timer(0.01, lambda: pub.publish(command))    # a 100 Hz "controller"
+        # the sim publishes from the first command it receives on
+        procs.wait_for(lambda: len(true) > 10, 60, 'the sim to run')
         for cmd, expect in ((100.0, 12.0), (-100.0, -12.0), (float('nan'), 0.0), (3.5, 3.5)):
             command.data = cmd
             ok = probe.wait_for(lambda: true.last().data[5] == expect, timeout=2)

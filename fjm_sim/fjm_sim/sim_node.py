@@ -11,7 +11,9 @@ wake-up (a loaded or stalled machine) delays samples but drops none (up to
 0.25 s behind; older ones are skipped and counted). With ``wait_for_command``
 (default) the plant rests at ``initial_state`` and sim time stays 0 until the
 first ``/fjm/motor_voltage`` arrives, so a disturbance cannot push the link
-away before a controller runs.
+away before a controller runs; until then it publishes nothing (a controller
+sends 0 V while it waits for samples, which starts the sim), so samples on
+``/joint_states`` always come from a plant that takes the commands.
 
 The drive, as on the rig: the input disturbance d (the paper's stand-in for the actuator's model
 errors) acts only while the drive outputs a voltage; at 0 V -- the controller idle or faulted, no
@@ -347,6 +349,12 @@ class SimNode(Node):
         self._t_int = max(t, t0)
 
     def _publish(self, due: int, now: int, ros_now: int) -> None:
+        if not self._started:
+            # nothing before the first command: a controller that took the held samples for a
+            # running plant drove into one that did not move yet (its voltage subscription was
+            # matched 1.2 s after its samples beside two busy processes), wound up at 12 V and
+            # threw the link past 30 rad/s once it started
+            return
         self.ticks += 1
         plant = self.plant
         x = plant.x
