@@ -115,6 +115,7 @@ def test_installed_sim_node_starts_and_publishes(install):
     rclpy = pytest.importorskip('rclpy')
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
 
     exe = install / 'fjm_sim' / 'lib' / 'fjm_sim' / 'sim'
     plant = install / 'fjm_description' / 'share' / 'fjm_description' / 'config' / 'plant.yaml'
@@ -127,6 +128,9 @@ def test_installed_sim_node_starts_and_publishes(install):
     try:
         node.create_subscription(JointState, '/joint_states', got.append,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        # 0 V commands, as a controller sends while it waits: the sim publishes from the first one on
+        zero = node.create_publisher(Float64, '/fjm/motor_voltage', 10)
+        node.create_timer(0.01, lambda: zero.publish(Float64(data=0.0)))
         ex = rclpy.executors.SingleThreadedExecutor(context=context)
         ex.add_node(node)
         end = time.monotonic() + 30

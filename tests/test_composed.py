@@ -135,17 +135,26 @@ def test_the_loop_closes_and_each_message_is_delivered_once(composed):
     assert 0.8 * 400 <= commands <= 1.1 * 400, f'the sim took {commands:.0f} commands/s'
 
 
-def test_sigint_stops_both_nodes_cleanly(composed):
-    proc, probe, rec = composed
-    proc.signal_group(signal.SIGINT)
-    assert proc.proc.wait(timeout=20) == 0, proc.log()
-    names = probe.node.get_node_names_and_namespaces
-    # a clean exit announces that its participant left; if that datagram is lost (a starved
-    # probe's socket buffer can overflow), the others drop the participant when its lease ends,
-    # 20 s after its last announcement (Fast DDS's default): beside one busy process the nodes
-    # were still on the probe's graph 10 s after the exit
-    assert probe.wait_for(lambda: not {'sim', 'synergetic'} & {n for n, _ in names()}, 30), \
-        'a node of the stopped process is still on the graph 30 s after it exited'
+def test_sigint_stops_both_nodes_cleanly(procs):
+    """SIGINT: exit 0, and both nodes leave the graph.
+
+    Its own process, with node names no other test uses: a node of an earlier test that was
+    killed (SIGKILL) stays on the graph until its DDS lease ends (Fast DDS: 20 s), under the
+    same name ('sim' stayed 30 s once, beside one busy process).
+    """
+    names_wanted = {'sim_sigint', 'synergetic_sigint'}
+    proc = procs.start('fjm-composed', args=['--plant-args=--ros-args -r __node:=sim_sigint',
+                                             '--controller-args=--ros-args -r __node:=synergetic_sigint'],
+                       params_files=FILES)
+    with Probe('sigint_probe') as probe:
+        names = probe.node.get_node_names_and_namespaces
+        procs.wait_for(lambda: names_wanted <= {n for n, _ in names()}, 60, 'both nodes on the graph')
+        proc.signal_group(signal.SIGINT)
+        assert proc.proc.wait(timeout=20) == 0, proc.log()
+        # a clean exit announces that its participant left; should that datagram be lost, the
+        # lease ends 20 s after its last announcement
+        assert probe.wait_for(lambda: not names_wanted & {n for n, _ in names()}, 30), \
+            'a node of the stopped process is still on the graph 30 s after it exited'
 
 
 def test_a_disabled_controller_in_the_composed_process_holds_zero_volts(composed):
