@@ -19,6 +19,7 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
+from fjm_controller.loop import ControlLoop  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
@@ -29,7 +30,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E
 
 
 class ProbePlant:
-    """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz."""
+    """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz.
+
+    Its actuator is the sim's and the MCU's: a command acts for ``ControlLoop.ACTUATOR_TIMEOUT``
+    (50 ms) after its receipt, then 0 V. Without that a starved controller's last 12 V drove the
+    link past 30 rad/s (a limit fault, beside one busy process).
+    """
 
     def __init__(self, probe: Probe, rate: float = 400.0):
         cfg = load_plant_config()
@@ -37,6 +43,7 @@ class ProbePlant:
         self.link = Encoder.from_config(cfg.link_encoder)
         self.motor = Encoder.from_config(cfg.motor_encoder)
         self.u = 0.0
+        self._t_cmd = -math.inf
         self.voltages = 0
         self.lock = threading.Lock()
         self.history: list[tuple[float, float]] = []     # (monotonic s, true link angle rad)
@@ -49,13 +56,20 @@ class ProbePlant:
 
     def _on_u(self, msg: Float64) -> None:
         self.u = msg.data
+        self._t_cmd = time.monotonic()
         self.voltages += 1
 
     def _tick(self) -> None:
         now = time.monotonic()
-        dt, self._last = now - self._last, now
+        last, self._last = self._last, now
+        dt = min(now - last, 0.05)          # a starved test process: the plant's time runs slower
+        on = min(max(self._t_cmd + ControlLoop.ACTUATOR_TIMEOUT - last, 0.0), dt)
         with self.lock:
-            x = self.plant.step(self.u, min(dt, 0.05))
+            x = self.plant.x
+            if on > 0.0:
+                x = self.plant.step(self.u, on)
+            if dt - on > 0.0:
+                x = self.plant.step(0.0, dt - on)
             self.history.append((now, x[0]))
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link.measure(x[0]),
                                     self.motor.measure(x[2]), 0.0, 0.0, self._msg)
