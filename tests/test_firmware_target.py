@@ -324,8 +324,10 @@ TS_MAX, PO_MAX, ESS_MAX = 0.45, 0.5, 2 * math.pi / 4000      # the sim's floors 
 
 
 def _case1_floors(seg):
+    # e_ss of exactly one count (every rest sample at -1 count) is within the floor: it came out
+    # 1.2e-16 rad over ESS_MAX by rounding once, beside one busy process
     return (seg is not None and seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX
-            and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
+            and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12)
 
 
 @needs_qemu
