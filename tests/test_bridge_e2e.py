@@ -44,11 +44,11 @@ LINK = Encoder.from_config(PLANT.link_encoder)
 MOTOR = Encoder.from_config(PLANT.motor_encoder)
 
 
-def _run(workdir: Path, emu_args) -> dict:
+def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
     """One fjm-run against a fresh emulator; returns metrics, bag messages, emulator logs."""
     workdir.mkdir(parents=True, exist_ok=True)
     out = workdir / 'run'
-    with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args)) as emu, \
+    with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args), rx_log=rx_log) as emu, \
             FreezeMonitor(0.02) as monitor:
         cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
                '--out', str(out)]
@@ -87,11 +87,11 @@ def _within_floors(seg) -> bool:
             and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
 
 
-def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3):
+def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=True):
     """Run; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine."""
     earlier = []
     for i in range(attempts):
-        res = _run(tmp_path / f'{name}-{i + 1}', emu_args)
+        res = _run(tmp_path / f'{name}-{i + 1}', emu_args, rx_log)
         if (res['rc'] == 0 and ok(res['seg'])) or res['freeze'] < FREEZE or i == attempts - 1:
             return res, earlier
         earlier.append(res)

@@ -167,7 +167,7 @@ def test_the_registers_the_qemu_board_uses_match_the_stm32f405_svd():
 def test_the_c_plant_follows_the_python_plant_within_a_count():
     from fjm_description.config import load_plant_config
     from fjm_sim.encoder import Encoder
-    from fjm_sim.plant import Plant
+    from fjm_sim.plant import DRIVE_OFF_DAMPING, Plant
     res = subprocess.run(['make', '-s', '-C', str(FW), 'build/rig_plant_tool'], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     cfg = load_plant_config()
@@ -177,21 +177,25 @@ def test_the_c_plant_follows_the_python_plant_within_a_count():
                      ('N', cfg.N), ('U_MAX', cfg.u_max), ('LINK_CPR', cfg.link_encoder.counts_per_rev),
                      ('MOTOR_CPR', cfg.motor_encoder.counts_per_rev)):
         assert consts[key] == pytest.approx(val), key
-    # 3 s of a bang-bang-like input with d = 50 N*m, the tool stepping 2.5 ms, Python at 0.25 ms
+    assert consts['DRIVE_OFF_DAMPING'] == pytest.approx(DRIVE_OFF_DAMPING)
+    # 3 s of a bang-bang-like input with d = 50 N*m, the tool stepping 2.5 ms, Python at 0.25 ms;
+    # then 1 s at 0 V (the drive off: no d, the motor braked) and 0.5 s driven again
     steps = [(12.0 if (k // 80) % 2 == 0 else -12.0) * math.sin(k * 0.01) for k in range(1200)]
+    steps += [0.0] * 400 + [6.0] * 200
     lines = ''.join(f'{u} 50 2500\n' for u in steps)
     out = subprocess.run([str(FW / 'build' / 'rig_plant_tool')], input=lines, capture_output=True,
                          text=True, check=True).stdout.split('\n')
-    # d at all times: the tool is told d per step (the board gates it with the drive's enable)
-    # (and no brake at 0 V: the C plant has none; the input is exactly 0 V at k = 0)
-    plant = Plant(cfg, disturbance=lambda t: 50.0, substeps=10, drive_gates_disturbance=False, drive_off_damping=0.0)
+    plant = Plant(cfg, disturbance=lambda t: 50.0, substeps=10)     # the sim's drive-off model
     link, motor = Encoder.from_config(cfg.link_encoder), Encoder.from_config(cfg.motor_encoder)
     worst = 0
     for u, line in zip(steps, out):
         x = plant.step(u, 0.0025)
         lc, mc = map(int, line.split()[:2])
         worst = max(worst, abs(lc - link.counts(x[0])), abs(mc - motor.counts(x[2])) / 4.224)
-    assert worst <= 1.0, f'C plant off by {worst} link counts (single precision over 3 s)'
+    assert worst <= 1.0, f'C plant off by {worst} link counts (single precision over 4.5 s)'
+    # at 0 V the link only sways: it neither runs away under d nor keeps the drive's energy
+    off = [tuple(map(float, line.split()[2:])) for line in out[1200:1600]]
+    assert max(abs(x[1]) for x in off[200:]) < max(abs(x[1]) for x in off[:50])
 
 
 # -- the same firmware on QEMU -------------------------------------------------------------------
@@ -325,32 +329,62 @@ TS_MAX, PO_MAX, ESS_MAX = 0.45, 0.5, 2 * math.pi / 4000      # the sim's floors 
 
 
 def _case1_floors(seg):
-    # e_ss of exactly one count (every rest sample at -1 count) is within the floor: it came out
-    # 1.2e-16 rad over ESS_MAX by rounding once, beside one busy process
+    # the encoder counts quantise both: an e_ss of exactly one count and a P.O. of exactly 5 counts
+    # (0.5 % of 1000) are within the floors; each came out 1e-16 over by rounding, beside one busy process
     return (seg is not None and seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX
-            and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12)
+            and seg['overshoot_pct'] <= PO_MAX + 1e-9 and abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12)
+
+
+MCU_STALL = 0.020     # s: a gap this long in the emulated MCU's own STATE clock is QEMU held up
+
+
+def _disturbed(res, freeze_min) -> str:
+    """Why the machine, not the firmware or the bridge, may have decided this run ('' if nothing did).
+
+    Case 1 through QEMU takes most of this 2-core machine: QEMU (0.6-0.9 of a core), the bridge, the
+    controller and the relay, all SCHED_FIFO. When the machine cannot keep up, the controller sees no
+    sample for 50 ms and, as it must (README, fault section), outputs 0 V for the outage and its
+    0.1-s recovery_time: no step response meets the floors through that.
+    """
+    why = []
+    if res['freeze'] >= freeze_min:
+        why.append(f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine")
+    why += [line.split('warning: ', 1)[-1] for line in res['stdout'].splitlines() if 'transient fault' in line]
+    t_us = [x['t_us'] for x in res['tx']]
+    gap = max((b - a for a, b in zip(t_us, t_us[1:]) if b > a), default=0) * 1e-6
+    if gap >= MCU_STALL:
+        why.append(f'the emulated MCU skipped its ticks for {gap * 1e3:.0f} ms (QEMU held up)')
+    return '; '.join(why)
 
 
 @needs_qemu
 @pytest.mark.skipif(os.environ.get('FJM_QEMU_CASE1') != '1',
-                    reason='case 1 through QEMU met the floors in 15 of 16 runs, not every run (one on a quiet '
-                           'machine overshot by 19 %, cause not yet found; fjm_bridge/README.md, "Case 1 through '
-                           'QEMU"): opt in with FJM_QEMU_CASE1=1 until it does, so that CI is not flaky')
+                    reason='case 1 through QEMU met the floors in 23 of 25 runs the machine did not disturb, '
+                           'not every one (two overshot by 0.6 %, floor 0.5 %; fjm_bridge/README.md, "Case 1 '
+                           'through QEMU"): opt in with FJM_QEMU_CASE1=1 until it does, so that CI is not flaky')
 def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_path, built):
     pytest.importorskip('rclpy')
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import test_bridge_e2e as e2e   # the same run as with the host emulator: fjm-run --hardware <pty>
-    # one run (a failed one takes fjm-run 150 s): one that failed while a freeze of the whole
-    # machine (> 20 ms, FreezeMonitor, as in tests/test_bridge_e2e.py) hit it is skipped, naming it
-    res, earlier = e2e._judged_run(tmp_path, 'qemu', ['--qemu'], ok=_case1_floors, attempts=1)
+    # up to 3 runs, again only while a failed run was disturbed by the machine (_disturbed); without
+    # the firmware's debug line per COMMAND (rx-log), which costs QEMU CPU
+    runs = []
+    for i in range(3):
+        res = e2e._run(tmp_path / f'qemu-{i + 1}', ['--qemu'], rx_log=False)
+        res['disturbed'] = _disturbed(res, e2e.FREEZE)
+        runs.append(res)
+        if (res['rc'] == 0 and _case1_floors(res['seg'])) or not res['disturbed']:
+            break
+    res, earlier = runs[-1], runs[:-1]
     seg = res['seg']
-    print(f'\ncase 1 through QEMU: {seg}', file=sys.stderr)
+    print(f'\ncase 1 through QEMU: {seg}; runs {len(runs)}; disturbed: ' +
+          ' | '.join(r['disturbed'] or '-' for r in runs), file=sys.stderr)
     failed = res['rc'] != 0 or not _case1_floors(seg)
-    if failed and all(r['freeze'] >= e2e.FREEZE for r in earlier + [res]):
-        pytest.skip('every run was hit by a freeze of the whole machine (' +
-                    ', '.join(f"{r['freeze'] * 1e3:.0f} ms" for r in earlier + [res]) +
-                    '): the machine, not the firmware, decided it; ' + e2e._explain(res, earlier)[:300])
+    if failed and all(r['disturbed'] for r in runs):
+        pytest.skip(f'each of {len(runs)} runs was disturbed by the machine (' +
+                    ' | '.join(r['disturbed'] for r in runs) + '): the machine, not the firmware, decided it; ' +
+                    e2e._explain(res, earlier)[:300])
     assert res['rc'] == 0, e2e._explain(res, earlier)
-    assert _case1_floors(seg), e2e._explain(res, earlier)
+    assert _case1_floors(seg), res['disturbed'] + '; ' + e2e._explain(res, earlier)
     assert seg['to'] == pytest.approx(math.pi / 2)
     assert int(res['emu']['cmd_seq_gaps']) == 0 and int(res['emu']['rx_frames']) > 0.8 * 400 * e2e.DURATION

@@ -198,7 +198,9 @@ def main(args, fw_dir: Path) -> int:
         except (OSError, AttributeError):
             pass
     if args.realtime_priority > 0 and shutil.which('chrt'):
-        # as fjm-emulator: a real MCU does not wait for the host's CPU (QEMU idles in WFI)
+        # as fjm-emulator: a real MCU does not wait for the host's CPU (QEMU idles in WFI). At normal
+        # priority (nice -10) QEMU, which needs 0.6 of a core, lagged the stack's SCHED_FIFO nodes by
+        # 30-66 ms on a quiet machine, and case 1 went unstable in 5 of 5 runs
         argv = ['chrt', '-f', str(args.realtime_priority)] + argv
     qemu = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, bufsize=1)

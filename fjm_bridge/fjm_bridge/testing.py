@@ -31,11 +31,12 @@ class EmulatorProcess:
     the context manager calls even when the test fails.
     """
 
-    def __init__(self, workdir: Path, args=(), name: str = 'emu'):
+    def __init__(self, workdir: Path, args=(), name: str = 'emu', rx_log: bool = True):
         self.workdir = Path(workdir)
         self.link = str(self.workdir / f'{name}-tty')
         self.tx_log = self.workdir / f'{name}-tx.log'
-        self.rx_log = self.workdir / f'{name}-rx.log'
+        # --rx-log makes the QEMU firmware print a debug line per COMMAND: that costs QEMU CPU
+        self.rx_log = self.workdir / f'{name}-rx.log' if rx_log else None
         self.args = list(args)
         self.lines: list = []
         self._q: queue.Queue = queue.Queue()
@@ -46,7 +47,8 @@ class EmulatorProcess:
         cmd = [str(EMULATOR) if EMULATOR.exists() else sys.executable]
         if not EMULATOR.exists():
             cmd += ['-m', 'fjm_bridge.emulator']
-        cmd += ['--link', self.link, '--tx-log', str(self.tx_log), '--rx-log', str(self.rx_log)] + self.args
+        cmd += ['--link', self.link, '--tx-log', str(self.tx_log)]
+        cmd += (['--rx-log', str(self.rx_log)] if self.rx_log else []) + self.args
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, bufsize=1, start_new_session=True)
         threading.Thread(target=self._reader, daemon=True).start()
@@ -106,7 +108,7 @@ class EmulatorProcess:
         keys = ('t_us', 'seq', 'u_mv', 'flags', 'real_ns')
         try:
             text = self.rx_log.read_text()
-        except OSError:
+        except (OSError, AttributeError):
             return []
         return [dict(zip(keys, map(int, line.split()))) for line in text.splitlines()
                 if len(line.split()) == len(keys)]

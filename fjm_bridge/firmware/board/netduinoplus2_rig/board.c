@@ -17,8 +17,9 @@
  *   - USART1 (the first -serial) is a text debug port: EVENT / STATS / CMD lines.
  *
  * The virtual rig: H-bridge duty quantised as TIM1 at 20 kHz from 100 MHz (5000 steps of 12 V),
- * the motor counter a 16-bit TIM3 extended with fjm_extend16(), the disturbance d acting while the
- * drive is enabled, the plant held at rest until the first nonzero voltage (as fjm-emulator).
+ * the motor counter a 16-bit TIM3 extended with fjm_extend16(), the disturbance d acting only while
+ * the drive applies a voltage (at 0 V or disabled: no d, the motor braked, as the sim and fjm-emulator),
+ * the plant held at rest until the first nonzero voltage (as fjm-emulator).
  */
 #include <stdint.h>
 
@@ -148,7 +149,8 @@ static void advance_plant(uint32_t now)
     if (dt > 100000u) {
         dt = 100000u; /* as fjm-emulator: a stall of the host is not integrated */
     }
-    rig_plant_advance(&plant, u_applied, drive_enabled ? disturbance : 0.0f, dt);
+    /* a disabled drive applies 0 V, at which the plant passes no d on (rig_plant.h) */
+    rig_plant_advance(&plant, drive_enabled ? u_applied : 0.0f, disturbance, dt);
     plant_counts += counts_now() - c0;
 }
 

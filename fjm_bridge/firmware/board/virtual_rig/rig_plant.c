@@ -9,10 +9,14 @@
 static void dynamics(const float x[4], float u, float d, float dx[4])
 {
     float spring = RIG_K * (x[0] - x[2]);
+    /* at 0 V the drive makes no torque: neither N u nor d, and the shorted motor brakes (the sim's
+     * drive-off model, fjm_sim.plant.Plant) */
+    float brake = u == 0.0f ? RIG_DRIVE_OFF_DAMPING * x[3] : 0.0f;
+    if (u == 0.0f) d = 0.0f;
     dx[0] = x[1];
     dx[1] = (-spring - RIG_M * RIG_G * RIG_L * sinf(x[0])) / RIG_I;
     dx[2] = x[3];
-    dx[3] = (spring + RIG_N * u + d) / RIG_J;
+    dx[3] = (spring + RIG_N * u + d - brake) / RIG_J;
 }
 
 static void rk4(float x[4], float u, float d, float h)

@@ -4,6 +4,7 @@
  *
  * State x = (q1, q1', q2, q2'): link angle (rad), link velocity (rad/s), motor angle at the gear
  * output (rad), its velocity (rad/s). Input u (V, clamped to +-RIG_U_MAX), disturbance d (N*m).
+ * As the sim: at 0 V neither N u nor d acts, and the shorted motor brakes (RIG_DRIVE_OFF_DAMPING).
  * The parameters are those of fjm_description/config/plant.yaml (checked by
  * tests/test_firmware_target.py).
  */
@@ -22,6 +23,7 @@
 #define RIG_U_MAX 12.0f
 #define RIG_LINK_CPR 4000
 #define RIG_MOTOR_CPR 16896
+#define RIG_DRIVE_OFF_DAMPING 10.0f /* N*m*s/rad on the motor at 0 V (fjm_sim.plant.DRIVE_OFF_DAMPING) */
 #define RIG_MAX_STEP_US 250u /* largest RK4 step (the sim: 10 per 2.5 ms) */
 
 typedef struct {
