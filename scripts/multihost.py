@@ -488,6 +488,22 @@ def link_latency(rig: dict) -> list[float]:
     return out
 
 
+def held_republished(states) -> int:
+    """How many /fjm/controller_state messages repeat a held tick (the controller's contract).
+
+    A tick held for a late sample publishes its state, and publishes it once more when the sample
+    runs it: the held message is the previous one again with only its period changed.
+    """
+    if not states:
+        return 0
+    k = states[0].layout.dim[0].label.split(',').index('period')
+    held = 0
+    for a, b in zip(states, states[1:]):
+        if all(x == y for i, (x, y) in enumerate(zip(a.data, b.data)) if i != k):
+            held += 1
+    return held
+
+
 def stamp_gaps(samples, period: float = 1 / RATE) -> tuple[int, float]:
     """(samples missing, longest gap s) between consecutive /joint_states stamps."""
     st = sorted(stamp_s(m) for _, m in samples)
@@ -655,6 +671,8 @@ def analyse(a, out: Path, result: dict, t0_mono: float) -> None:
     for topic in ('/joint_states', '/fjm/motor_voltage', '/fjm/controller_state', '/fjm/sim/true_state'):
         n = sum(1 for t, _ in log.get(topic, []) if w0 <= t < w1)
         counts[topic] = {'messages': n, 'expected': int(RATE * a.duration)}
+    cs = [m for t, m in log.get('/fjm/controller_state', []) if w0 <= t < w1]
+    counts['/fjm/controller_state']['held'] = held_republished(cs)
     js = [(t, m) for t, m in log.get('/joint_states', []) if w0 <= t < w1]
     missing, longest = stamp_gaps(js)
     result['bag'] = {'counts': counts, 'joint_states_missing': missing, 'joint_states_longest_gap_s': longest}

@@ -253,8 +253,9 @@ def skip_if_stalled(state_items: Iterable) -> None:
 
     ``state_items``: ``(t_wall, t_mono, msg)`` of ``/fjm/controller_state`` (a
     :meth:`Recording.snapshot`, or a :class:`Recording`). ControlLoop refuses a period longer
-    than ControlLoop.MAX_DT (0.25 s): the controller then outputs 0 V until re-enabled -- by
-    design. A shared VM does that now and then, and the run then shows nothing about what the
+    than ControlLoop.MAX_DT (0.25 s): the controller then outputs 0 V until fresh samples have
+    flowed for ``recovery_time`` (a transient fault, by design). A shared VM does that now and then,
+    and the run then shows nothing about what the
     test checks. It is a stall only if this process, too, saw the controller's messages stop
     for about that long before the faulted one; a ``bad_dt`` without that gap is a bug.
     """

@@ -113,8 +113,10 @@ def test_the_log_hosts_bag_is_complete(case1):
     bag = case1['res']['bag']
     for topic in ('/joint_states', '/fjm/motor_voltage', '/fjm/controller_state', '/fjm/sim/true_state'):
         c = bag['counts'][topic]
-        assert c['messages'] >= 0.97 * c['expected'], (topic, c)
-        assert c['messages'] <= 1.03 * c['expected'], (topic, c)
+        # one per period; a tick held for a late sample publishes its state once more (controller_node)
+        n = c['messages'] - c.get('held', 0)
+        assert n >= 0.97 * c['expected'], (topic, c)
+        assert n <= 1.03 * c['expected'], (topic, c)
     # every sample of the rig reached the log host: no stamp is missing
     assert bag['joint_states_missing'] <= 0.01 * RATE * 8, bag
 

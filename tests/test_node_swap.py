@@ -33,8 +33,9 @@ class ProbePlant:
     """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz.
 
     Its actuator is the sim's and the MCU's: a command acts for ``ControlLoop.ACTUATOR_TIMEOUT``
-    (50 ms) after its receipt, then 0 V. Without that a starved controller's last 12 V drove the
-    link past 30 rad/s (a limit fault, beside one busy process).
+    (50 ms) after its receipt, then 0 V. Without that a starved controller's last voltage acted for
+    as long as it was starved; one run beside a busy process then ended in a limit fault (30.23 rad/s),
+    most likely from that (3 of 3 passed with the timeout).
     """
 
     def __init__(self, probe: Probe, rate: float = 400.0):
