@@ -33,17 +33,22 @@ TARGET = 0.3                    # rad
 
 
 def _diag_values(rec, name):
-    """(receipt time, {key: value}) of every /diagnostics status of node ``name``."""
+    """(stamp s, {key: value}) of every /diagnostics status of node ``name``.
+
+    The node's stamp, taken with the counters, not the receipt time: a first status received late
+    shortens the interval (most likely what made 400 samples/s read as 527 beside two busy processes).
+    """
     out = []
-    for _, t_mono, msg in rec.snapshot():
+    for _, _, msg in rec.snapshot():
         for st in msg.status:
             if st.name == name:
-                out.append((t_mono, {kv.key: kv.value for kv in st.values}))
+                stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                out.append((stamp, {kv.key: kv.value for kv in st.values}))
     return out
 
 
 def _rate(values, key):
-    """Increase of counter ``key`` per second between the first and the last status."""
+    """Increase of counter ``key`` per second of the node's clock between the first and the last status."""
     (t0, v0), (t1, v1) = values[0], values[-1]
     return (float(v1[key]) - float(v0[key])) / (t1 - t0)
 
