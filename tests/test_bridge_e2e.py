@@ -87,12 +87,21 @@ def _within_floors(seg) -> bool:
             and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
 
 
-def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=True):
-    """Run; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine."""
+def _frozen(res) -> str:
+    """Why the machine disturbed the run ('' if it did not): a freeze of the whole machine."""
+    return f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine" if res['freeze'] >= FREEZE else ''
+
+
+def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=True, disturbed=_frozen):
+    """Run; run again (up to ``attempts``) only while a failed run was disturbed by the machine.
+
+    ``disturbed(res)`` says how ('' if not); each result gets it as ``res['disturbed']``.
+    """
     earlier = []
     for i in range(attempts):
         res = _run(tmp_path / f'{name}-{i + 1}', emu_args, rx_log)
-        if (res['rc'] == 0 and ok(res['seg'])) or res['freeze'] < FREEZE or i == attempts - 1:
+        res['disturbed'] = disturbed(res)
+        if (res['rc'] == 0 and ok(res['seg'])) or not res['disturbed'] or i == attempts - 1:
             return res, earlier
         earlier.append(res)
 

@@ -338,7 +338,7 @@ def _case1_floors(seg):
 MCU_STALL = 0.020     # s: a gap this long in the emulated MCU's own STATE clock is QEMU held up
 
 
-def _disturbed(res, freeze_min) -> str:
+def _disturbed(res) -> str:
     """Why the machine, not the firmware or the bridge, may have decided this run ('' if nothing did).
 
     Case 1 through QEMU takes most of this 2-core machine: QEMU (0.6-0.9 of a core), the bridge, the
@@ -346,15 +346,14 @@ def _disturbed(res, freeze_min) -> str:
     sample for 50 ms and, as it must (README, fault section), outputs 0 V for the outage and its
     0.1-s recovery_time: no step response meets the floors through that.
     """
-    why = []
-    if res['freeze'] >= freeze_min:
-        why.append(f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine")
+    import test_bridge_e2e as e2e   # on sys.path: the case-1 test put it there
+    why = [e2e._frozen(res)]
     why += [line.split('warning: ', 1)[-1] for line in res['stdout'].splitlines() if 'transient fault' in line]
     t_us = [x['t_us'] for x in res['tx']]
     gap = max((b - a for a, b in zip(t_us, t_us[1:]) if b > a), default=0) * 1e-6
     if gap >= MCU_STALL:
         why.append(f'the emulated MCU skipped its ticks for {gap * 1e3:.0f} ms (QEMU held up)')
-    return '; '.join(why)
+    return '; '.join(w for w in why if w)
 
 
 @needs_qemu
@@ -368,14 +367,9 @@ def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_pat
     import test_bridge_e2e as e2e   # the same run as with the host emulator: fjm-run --hardware <pty>
     # up to 3 runs, again only while a failed run was disturbed by the machine (_disturbed); without
     # the firmware's debug line per COMMAND (rx-log), which costs QEMU CPU
-    runs = []
-    for i in range(3):
-        res = e2e._run(tmp_path / f'qemu-{i + 1}', ['--qemu'], rx_log=False)
-        res['disturbed'] = _disturbed(res, e2e.FREEZE)
-        runs.append(res)
-        if (res['rc'] == 0 and _case1_floors(res['seg'])) or not res['disturbed']:
-            break
-    res, earlier = runs[-1], runs[:-1]
+    res, earlier = e2e._judged_run(tmp_path, 'qemu', ['--qemu'], ok=_case1_floors, attempts=3, rx_log=False,
+                                   disturbed=_disturbed)
+    runs = earlier + [res]
     seg = res['seg']
     print(f'\ncase 1 through QEMU: {seg}; runs {len(runs)}; disturbed: ' +
           ' | '.join(r['disturbed'] or '-' for r in runs), file=sys.stderr)
