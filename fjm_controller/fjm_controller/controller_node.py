@@ -56,9 +56,9 @@ publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick (
 
 publishes ``/diagnostics`` at 1 Hz: OK running, WARN waiting / disabled / recovering from a transient
     fault / reference clamped to the soft limits, ERROR after a latched fault, with counters (samples,
-    NaN and implausible samples, stale events, transients, recoveries, late, held and predicted
-    ticks, references, reference clamps, ...) and ``state`` (waiting | running | recovering | fault |
-    disabled).
+    NaN and implausible samples, stale events, transients, recoveries, ticks, late, held and
+    predicted ticks, commands (voltages sent), references, reference clamps, ...) and ``state``
+    (waiting | running | recovering | fault | disabled).
 
 Services
 --------
@@ -232,6 +232,7 @@ class SynergeticNode(Node):
         self.stale_events = self.faults = self.ticks = self.late_ticks = 0
         self.references = self.references_rejected = self.rephases = self.saturated_ticks = 0
         self.held_ticks = self.predicted_ticks = 0
+        self.commands = 0           # /fjm/motor_voltage sent (a tick held for a sample that never came sends none)
         self.implausible_samples = 0
         self._clamps_reported = 0
         self._rx_stepped = None     # receipt time of the sample the last step used
@@ -648,6 +649,7 @@ class SynergeticNode(Node):
             self.saturated_ticks += 1
         self._u_msg.data = out.u
         self._u_pub.publish(self._u_msg)
+        self.commands += 1
         self._d_msg.data = out.d_hat
         self._d_pub.publish(self._d_msg)
         d = self._state.data
@@ -677,6 +679,7 @@ class SynergeticNode(Node):
         self._last_u = 0.0
         self._u_msg.data = 0.0
         self._u_pub.publish(self._u_msg)
+        self.commands += 1
         self._d_msg.data = self.loop.d_hat
         self._d_pub.publish(self._d_msg)
         d = self._state.data
@@ -739,7 +742,7 @@ class SynergeticNode(Node):
             sample_age=age, stale_events=self.stale_events, faults=self.faults, transients=pol.transients,
             recoveries=pol.recoveries, latched_faults=pol.latches, ticks=self.ticks,
             late_ticks=self.late_ticks, held_ticks=self.held_ticks,
-            predicted_ticks=self.predicted_ticks, max_period=self._period_max,
+            predicted_ticks=self.predicted_ticks, commands=self.commands, max_period=self._period_max,
             rephases=self.rephases, references=self.references,
             references_rejected=self.references_rejected, reference_clamps=self.loop.reference_clamps,
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,
