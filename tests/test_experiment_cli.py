@@ -192,3 +192,35 @@ def test_plot_run_draws_what_the_data_has(tmp_path):
     assert names == ['angles.png', 'error.png', 'voltage.png']
     with pytest.raises(ValueError, match="'t'"):
         plot_run({'x1': t}, tmp_path)
+
+
+def test_delay_compensation_takes_back_the_effort_a_command_delay_adds():
+    """Case 1 with a 3 ms sample -> command delay: u works harder (README: total variation
+    87 -> 100 V); the observer predicting to when each command acts takes it back near the
+    no-delay run, and the step still meets the floors."""
+    def run(**kw):
+        m = experiment.run_experiment('paper-step', plots=False, **kw).metrics
+        return m['u_total_variation_V'], m['segments']
+
+    tv_0, _ = run()
+    tv_late, _ = run(command_delay=0.003)
+    tv_comp, segs = run(command_delay=0.003, delay_compensation=True)
+    assert tv_late > 1.10 * tv_0, (tv_0, tv_late)
+    assert abs(tv_comp - tv_0) < 0.05 * tv_0, (tv_0, tv_comp)
+    for seg in segs:
+        assert seg['settling_time_s'] <= 0.45 and seg['overshoot_pct'] <= 0.5, seg
+
+
+def test_a_forecast_leaves_the_observer_where_it_was():
+    """``KalmanObserver.forecast`` looks ahead over the commands on their way without moving the
+    estimate: the next update is as if it had not been asked."""
+    from fjm_controller.estimator import KalmanObserver
+    from fjm_description.config import load_plant_config
+
+    plant = load_plant_config()
+    asked, plain = KalmanObserver(plant), KalmanObserver(plant)
+    for est in (asked, plain):
+        est.reset(0.1, 0.1, 0.5, 0.6, disturbance=20.0)
+    ahead = asked.forecast([(3.0, 0.001), (5.0, 0.002)])
+    assert ahead[1] != pytest.approx(0.5)      # it did look ahead
+    assert asked.update(0.101, 0.1012, 2.0, 0.0025) == plain.update(0.101, 0.1012, 2.0, 0.0025)

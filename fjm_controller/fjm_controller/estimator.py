@@ -254,6 +254,18 @@ class KalmanObserver:
         self._z = z = self.correct(self.propagate(self._z, u, Phi, Gam), y1, y3)
         return (z[0], z[1], z[2], z[3])
 
+    def forecast(self, inputs) -> tuple:
+        """The state after each ``(u, dt)`` of ``inputs`` in turn (V held for s), with no measurement.
+
+        The estimate itself stays as it is (``predict`` moves it). Returns ``(x1, x2, x3, x4)``
+        (rad, rad/s).
+        """
+        z = self._z
+        for u, dt in inputs:
+            Phi, Gam = self._model(dt)
+            z = self.propagate(z, u, Phi, Gam)
+        return (z[0], z[1], z[2], z[3])
+
 
 class ExactState:
     """Pass-through for simulations with exact states (``update`` takes the state itself)."""

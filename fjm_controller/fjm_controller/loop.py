@@ -305,14 +305,13 @@ class ControlLoop:
             est.predict(u, t_eff - t)
             t, u = t_eff, u_next
         est.update(y1, y3, u, t1 - t)
-        saved = list(est._z)
-        t = t1
+        ahead, t = [], t1                           # the commands on their way, then the rest of the delay
         for t_eff, u_next in (c for c in cmds if c[0] >= t1):
-            est.predict(u, t_eff - t)
+            ahead.append((u, t_eff - t))
             t, u = t_eff, u_next
-        x = est.predict(u, t1 + self.delay_compensation - t) if t1 + self.delay_compensation > t else \
-            tuple(est._z[:4])
-        est._z = saved
+        if t1 + self.delay_compensation > t:
+            ahead.append((u, t1 + self.delay_compensation - t))
+        x = est.forecast(ahead)
         cmds.insert(0, (t0, u_at_start))            # still on at the next sample, if nothing came
         return x
 
