@@ -122,6 +122,29 @@ def test_mcu_clock_wrap_is_unwrapped():
     assert all(b - a == pytest.approx(PERIOD) for a, b in zip(times, times[1:]))
 
 
+def test_samples_are_timed_by_the_mcu_clock_not_by_when_the_host_read_them():
+    """The host reads each frame 0.05-1.5 ms late (a pty, a USB adapter, its own scheduling); the
+    MCU took them 2.5 ms apart. ``sampled`` keeps the MCU's spacing, and is never after the read."""
+    link, mcu = started()
+    rng = random.Random(3)
+    samples = []
+    for k in range(1, 801):
+        # from 0.1 ms late at best (the fastest delivery) to 1.5 ms
+        now = k * PERIOD + 0.0001 + rng.random() * 0.0014
+        got, _ = link.on_bytes(p.encode(mcu.state()), now)
+        samples += got
+    assert len(samples) > 790
+    read = [b.received - a.received for a, b in zip(samples, samples[1:])]
+    spacing = [b.sampled - a.sampled for a, b in zip(samples, samples[1:])]
+    assert max(read) - min(read) > 0.002                                # the reads jitter ...
+    late = samples[50:]
+    steady = [b.sampled - a.sampled for a, b in zip(late, late[1:])]
+    # ... the stamps not, but for a step when a delivery faster than any before comes (30 us here)
+    assert max(abs(d - PERIOD) for d in steady) < 5e-5, (min(spacing), max(spacing))
+    assert all(s.sampled <= s.received for s in samples)
+    assert all(s.received - s.sampled < 0.0016 for s in samples)
+
+
 def test_sequence_gaps_are_counted_and_do_not_stop_publishing():
     link, mcu = started()
     _, t = run(link, mcu, 5, 0.0)

@@ -12,7 +12,8 @@ publishes ``/joint_states`` (sensor_msgs/JointState)
     encoders measure them, with ``*_encoder.counts_per_rev``, ``direction``, ``offset``),
     velocity = :class:`fjm_sim.encoder.DifferenceVelocity` over ``velocity_window``
     samples on the MCU clock (rad/s, for tools). Header stamp = host time at which the
-    frame's last byte was read (for frames read together, spaced by their MCU times).
+    MCU took the sample: its clock mapped onto the host's (``Sample.sampled``), so the stamps keep
+    the MCU timer's spacing and not the read's jitter.
     One message per valid, fresh STATE frame (400 Hz by default).
 subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 1, newest wins)
     Sent to the MCU at once, clamped to +-``plant.u_max``; NaN/inf, or no fresh STATE
@@ -258,10 +259,10 @@ class BridgeNode(Node):
             self._write_locked(out)
         if not samples:
             return
-        last = samples[-1].mcu_time
         for s in samples:
-            # frames read together are spaced by their MCU times; stamps never go backwards
-            ns = max(stamp_ns - int(round((last - s.mcu_time) * 1e9)), self._last_stamp_ns + 1000)
+            # stamped when the MCU took it (its clock mapped onto ours, Sample.sampled), so the
+            # stamps keep the MCU timer's spacing, not the read's jitter; never backwards
+            ns = max(stamp_ns - int(round((now - s.sampled) * 1e9)), self._last_stamp_ns + 1000)
             self._last_stamp_ns = ns
             self._js_pub.publish(joint_state_msg(Time(nanoseconds=ns).to_msg(), s.link_angle, s.motor_angle,
                                                  s.link_velocity, s.motor_velocity, self._js))

@@ -64,6 +64,10 @@ class Sample:
     state: p.State
     received: float
     mcu_time: float     # s, MCU clock unwrapped within the boot
+    #: s, host clock (that of ``received``): when the MCU took it, its time plus the smallest
+    #: reception offset seen (the frame that came through fastest), never after ``received``.
+    #: The read time jitters by 0.2-1.8 ms through a pty; this keeps the MCU timer's spacing.
+    sampled: float
 
 
 @dataclass
@@ -303,7 +307,7 @@ class Link:
         self.last_fresh_at = now
         self.stats.states_published += 1
         self._rx_times.append(now)
-        return Sample(link, motor, v_link, v_motor, s, now, mcu_t)
+        return Sample(link, motor, v_link, v_motor, s, now, mcu_t, min(mcu_t + self._min_offset, now))
 
     def _plausible(self, a: p.State, b: p.State, h: p.Hello) -> bool:
         """Tell whether ``b`` can follow ``a`` in one boot.

@@ -37,9 +37,10 @@ publishes ``/fjm/controller_state`` (std_msgs/Float64MultiArray), one per tick (
     x4_hat          rad/s       estimated motor-side velocity
     u_unsat         V           law output before saturation
     saturated       0/1         1 when abs(u_unsat) > u_max
-    period          s           measured period of this tick (= the dt given to the law,
-                                except after a held tick: then the law gets the time
-                                since its previous step)
+    period          s           measured period of this tick (wall time); the law and the
+                                observer integrate over the samples' spacing by their
+                                stamps (``dt_source`` stamps, :mod:`fjm_controller.sample_clock`)
+                                or, with ``clock``, the time since the previous step
     x_ref           rad         shaped reference the law used
     x_ref_dot       rad/s       its velocity
     phi1            --          phi1 of eq. (17)
@@ -100,8 +101,8 @@ Everything of ``fjm_description/config/{plant,synergetic,pid,lqr}.yaml`` (same n
 ``fault_policy`` (recover | latch), ``recovery_time`` (s), ``max_transients``,
 ``transient_window`` (s), ``limits.enabled``, ``limits.position_margin`` (rad; the limits
 themselves are the URDF's, :mod:`fjm_description.limits`), ``autostart`` (enable at the first
-valid sample), ``phase_lock`` / ``phase_offset`` (s; see
-below), ``realtime_priority`` (SCHED_FIFO priority, 0 = normal scheduling) and ``executor``
+valid sample), ``dt_source`` (stamps | clock: what a step integrates over), ``phase_lock`` /
+``phase_offset`` (s; see below), ``realtime_priority`` (SCHED_FIFO priority, 0 = normal scheduling) and ``executor``
 (events | single), the last two read-only. A change at runtime is validated in the
 parameter callback (a bad value is refused with a reason naming the parameter, the value
 and the allowed range; the old value stays) and applied at the start of the next tick:
@@ -129,6 +130,7 @@ from fjm_description.ros_common import (LATEST_QOS, LINK_JOINT, MOTOR_JOINT, PUB
                                         Diagnostics, ParamSpec, attach_parameter_validation, declare_parameters,
                                         labelled_array, run_node, unknown_overrides)
 from fjm_controller.loop import CONTROLLERS, ControlLoop
+from fjm_controller.sample_clock import SOURCES, SampleClock
 from fjm_controller.supervisor import POLICIES, FaultPolicy, MotionFit, implausible_jump
 from fjm_controller.trajectories import PointTrajectory, ReferenceSample
 
@@ -162,6 +164,9 @@ CONTROLLER_PARAMETERS = {
     'limits.position_margin': ParamSpec(0.2, Range(0.0, 1.0),
                                         'measured angle beyond the soft limits by more than this is a fault, rad'),
     'autostart': ParamSpec(True, None, 'enable at the first valid /joint_states sample'),
+    'dt_source': ParamSpec('stamps', Range(choices=SOURCES),
+                           "a step's period: stamps (the samples' spacing, by their header stamps) or clock "
+                           '(the wall time between ticks)'),
     'phase_lock': ParamSpec(True, None, 'start the timer phase_offset after a sample arrives'),
     'phase_offset': ParamSpec(0.00025, Range(0.0, 0.1), 'tick this long after a sample arrives, s'),
     'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
@@ -201,6 +206,7 @@ class SynergeticNode(Node):
         self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
                                 controller=p['controller'], pid=pid_from_parameters(p), lqr=lqr_from_parameters(p))
         self.policy = FaultPolicy(p['fault_policy'], p['max_transients'], p['transient_window'])
+        self.sample_clock = SampleClock(p['control_period'], p['dt_source'], ControlLoop.MAX_DT)
         self.motion = MotionFit(max(p['recovery_time'], 0.02))
         self._apply_limits()
         self._changed = False
@@ -335,6 +341,8 @@ class SynergeticNode(Node):
             self.policy.configure(p['fault_policy'], p['max_transients'], p['transient_window'])
             self.motion.window = max(p['recovery_time'], 0.02)
             self._apply_limits()
+            self.sample_clock.source = p['dt_source']
+            self.sample_clock.period = p['control_period']
         except (ConfigError, ValueError) as exc:   # validated already; keep the old law
             self.get_logger().error(f'parameter change not applied: {exc}')
         if p['control_period'] != self.period or \
@@ -463,6 +471,7 @@ class SynergeticNode(Node):
         self._stepped = False
         self.loop.reset(self._y1, self._y3)
         self._rx_stepped = self._rx_ns              # the reset used this sample
+        self.sample_clock.anchor(self._stamp)
         self._hold = ReferenceSample(self._y1)
         self._implausible = ''
         self.policy.clear()
@@ -480,6 +489,7 @@ class SynergeticNode(Node):
         self.loop.recover(y1, y3, v1, v3)
         self.policy.recovered()
         self._rx_stepped = self._rx_ns              # the restart used this sample
+        self.sample_clock.anchor(self._stamp)
         self._stepped = False
         self._last_step_ns = self._prev_tick_ns      # the first step's dt: one period
         if self._ref_mode is None:
@@ -517,6 +527,7 @@ class SynergeticNode(Node):
         if self._fresh(time.monotonic_ns()):
             self.loop.reset(self._y1, self._y3)
             self._rx_stepped = self._rx_ns
+            self.sample_clock.anchor(self._stamp)
             response.success, response.message = True, f'd_hat = 0; estimator restarted at {self._y1:.6g} rad'
         else:
             response.success, response.message = True, 'd_hat = 0; no fresh sample, estimator kept'
@@ -639,7 +650,11 @@ class SynergeticNode(Node):
         self._rx_stepped = rx
         if not fresh:
             self.predicted_ticks += 1
-        out = self.loop.step(self._y1, self._y3, self._reference(now), dt_step, fresh=fresh)
+        # the samples' spacing, and the reference read on the same clock (fjm_controller.sample_clock)
+        clock = self.sample_clock
+        dt_samples = clock.step(dt_step, self._stamp, fresh, now * _NS)
+        out = self.loop.step(self._y1, self._y3, self._reference(int(clock.ref_time * 1e9)), dt_samples,
+                             fresh=fresh, ref_dt=clock.ref_dt)
         if out.fault:
             self._on_fault(out.fault, now, dt_step)
             self._publish_idle(dt, now)
@@ -742,7 +757,8 @@ class SynergeticNode(Node):
             sample_age=age, stale_events=self.stale_events, faults=self.faults, transients=pol.transients,
             recoveries=pol.recoveries, latched_faults=pol.latches, ticks=self.ticks,
             late_ticks=self.late_ticks, held_ticks=self.held_ticks,
-            predicted_ticks=self.predicted_ticks, commands=self.commands, max_period=self._period_max,
+            predicted_ticks=self.predicted_ticks, commands=self.commands,
+            dt_fallbacks=self.sample_clock.fallbacks, max_period=self._period_max,
             rephases=self.rephases, references=self.references,
             references_rejected=self.references_rejected, reference_clamps=self.loop.reference_clamps,
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,

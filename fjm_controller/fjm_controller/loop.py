@@ -156,7 +156,8 @@ class ControlLoop:
         self.pid.reset()
         self.lqr.reset()
         self._u_prev = 0.0
-        self._t = 0.0
+        self._t = 0.0               # s, of the samples' clock (estimator, law)
+        self._t_ref = 0.0           # s, of the reference's clock (shaper)
         self._stalled = False
         self._x_hat = (link_angle, 0.0, motor_angle, 0.0)
         self._commands = []         # (loop time it takes effect, V), with delay_compensation
@@ -200,7 +201,8 @@ class ControlLoop:
 
     # -- the tick -------------------------------------------------------------------------
     def step(self, link_angle: float, motor_angle: float, reference: Sequence[float], dt: float,
-             exact_state: Optional[Sequence[float]] = None, fresh: bool = True) -> LoopOutput:
+             exact_state: Optional[Sequence[float]] = None, fresh: bool = True,
+             ref_dt: Optional[float] = None) -> LoopOutput:
         """Run one control period: estimate, shape the reference, evaluate the law.
 
         Never raises. A non-finite angle, reference or dt gives 0 V and ``fault``
@@ -218,17 +220,22 @@ class ControlLoop:
             was a little late): the angles are the previous ones, taken a period ago, so an
             estimator that can predict does so instead of correcting with them (measured on
             the live stack: a 2.4 V one-tick spike in the middle of a move otherwise)
+        ref_dt : s the reference's clock moved since the previous step, if not ``dt``: a live
+            node samples the reference at its tick's time, while ``dt`` is the samples' spacing
+            (:mod:`fjm_controller.sample_clock`); the shaper follows the reference's clock
         """
         try:
-            return self._step(link_angle, motor_angle, reference, dt, exact_state, fresh)
+            return self._step(link_angle, motor_angle, reference, dt, exact_state, fresh, ref_dt)
         except Exception as exc:  # a bug or a bad type must never reach the motor
             return self._fault(f'error: {type(exc).__name__}')
 
-    def _step(self, y1, y3, reference, dt, exact_state, fresh=True) -> LoopOutput:
+    def _step(self, y1, y3, reference, dt, exact_state, fresh=True, ref_dt=None) -> LoopOutput:
         if not (math.isfinite(y1) and math.isfinite(y3)):
             return self._fault('nan_measurement')
         if not (math.isfinite(dt) and 0.0 < dt <= self.MAX_DT):
             return self._fault('bad_dt')
+        if ref_dt is None or not (math.isfinite(ref_dt) and 0.0 <= ref_dt <= self.MAX_DT):
+            ref_dt = dt
         ref = reference if isinstance(reference, ReferenceSample) else ReferenceSample(*reference)
         if not ref.is_finite():
             return self._fault('nan_reference')
@@ -262,10 +269,11 @@ class ControlLoop:
                 self.limit_violation = why
                 return self._fault('limit', x)
         self._t += dt
+        self._t_ref += ref_dt
         if self._stalled:
             self._stalled = False
             self._rejoin(x)
-        shaped = self.shaper.update(ref, self._t)
+        shaped = self.shaper.update(ref, self._t_ref)
         # integrators (d_hat, the PID's) advance by at most 4 periods after a stall: the law's
         # state was not in the loop meanwhile
         dt_int = min(dt, 4.0 * self.gains.control_period)

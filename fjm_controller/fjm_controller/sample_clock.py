@@ -1,0 +1,102 @@
+"""The period each control step integrates over: the samples' own spacing, by their stamps.
+
+A wall-clock timer on an ordinary computer ticks with 0.1-1 ms of jitter, while the encoders are
+sampled on a steady clock (the sim's schedule, the MCU's timer). A step that integrates the
+observer and the law (eq. (7), (21)) over the time between two *ticks* predicts motion over, say,
+3.2 ms and then corrects with angles taken 2.5 ms after the previous ones: at 5 rad/s the
+innovation is 3.5 mrad, two counts, and u kicks. Offline (case 1, d = 50 N*m, encoders), a tick
+jitter of 0.3 ms (half-normal) took the total variation of u over the first 0.6 s from 24.2 V to
+51-58 V with the tick's time, 0.6 ms to 94-105 V; with the samples' spacing it stayed at
+24.3-24.7 V (``tests/test_sample_clock.py``). The stamps must then be sample times: the sim's
+are, the bridge maps the MCU's clock onto the host's (:mod:`fjm_bridge.stamps`).
+
+So a step with a fresh sample integrates over ``stamp - t``, where ``t`` is the stamp time the
+observer is at; a step without one (the estimator predicts over a missing sample) over the wall
+time, and ``t`` moves on by it. Where the stamps cannot be trusted (the first step, a spacing
+under half a period or over ``max_dt``: a publisher's clock that jumped, or stamps that are not
+sample times), the wall time is used and counted.
+
+The reference must move on the same clock: sampled at the tick's own time, a tick 0.9 ms late
+reads the reference 0.9 ms further on while the state is 2.5 ms newer, and mid-move (6 rad/s)
+the error jumps by 5 mrad (one-tick kicks of 3-4 V, seen through QEMU). So the reference is read
+at :attr:`SampleClock.ref_time`: the previous one plus this step's period, pulled towards the
+wall clock by ``slew`` of the difference per step (it follows the drift of the sample clock, a
+tick's jitter moves it by 0.5 %), and put back on the wall clock if they part by over ``max_lag``.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: Where a step's period comes from: ``stamps`` (the samples' spacing) or ``clock`` (the tick's).
+SOURCES = ('stamps', 'clock')
+
+
+class SampleClock:
+    """Period of each control step, s, from the samples' header stamps (see the module docstring).
+
+    Parameters
+    ----------
+    period : nominal control period, s
+    source : ``stamps`` or ``clock`` (the wall time between ticks, as before)
+    max_dt : longest spacing taken from the stamps, s (the loop refuses longer periods anyway)
+    slew : share of the difference to the wall clock that :attr:`ref_time` takes up per step
+    max_lag : s; :attr:`ref_time` further than this from the wall clock is put back on it
+
+    Attributes
+    ----------
+    ref_time : s (the clock of ``now``), when this step reads the reference
+    ref_dt : s, how far :attr:`ref_time` moved in this step
+    """
+
+    def __init__(self, period: float, source: str = 'stamps', max_dt: float = 0.25,
+                 slew: float = 0.005, max_lag: float = 0.02):
+        if source not in SOURCES:
+            raise ValueError(f'dt_source = {source!r} is not one of {", ".join(SOURCES)}')
+        self.period = period
+        self.source = source
+        self.max_dt = max_dt
+        self.slew = slew
+        self.max_lag = max_lag
+        self.fallbacks = 0          # steps with a fresh sample that took the wall time instead
+        self.ref_time = math.nan
+        self.ref_dt = 0.0
+        self._t = None
+        self._ref_anchored = False
+
+    def anchor(self, stamp: float) -> None:
+        """The observer restarts at the sample stamped ``stamp`` (s; NaN: not known, the next step anchors)."""
+        self._t = stamp if math.isfinite(stamp) else None
+        self._ref_anchored = False
+
+    def step(self, wall_dt: float, stamp: float, fresh: bool, now: float = math.nan) -> float:
+        """The period of this step, s; sets :attr:`ref_time` and :attr:`ref_dt`.
+
+        Parameters
+        ----------
+        wall_dt : wall time since the previous step, s
+        stamp : header stamp of the newest sample, s (any clock, consecutive stamps are subtracted)
+        fresh : whether this step uses a sample the previous one did not
+        now : this tick's time, s (the clock the reference is timed on)
+        """
+        dt = wall_dt
+        if fresh:
+            if self.source == 'stamps' and self._t is not None:
+                spacing = stamp - self._t
+                if 0.5 * self.period <= spacing <= self.max_dt:
+                    dt = spacing
+                else:
+                    self.fallbacks += 1
+            self._t = stamp if math.isfinite(stamp) else None
+        elif self._t is not None:
+            self._t += wall_dt      # the estimator predicts over the missing sample
+        prev = self.ref_time
+        if self.source == 'clock' or not self._ref_anchored or not abs(now - (prev + dt)) <= self.max_lag:
+            ref = now               # (also the first step after an anchor, and a NaN)
+        else:
+            ref = prev + dt
+            ref += self.slew * (now - ref)
+        self.ref_dt = ref - prev if self._ref_anchored and math.isfinite(ref - prev) else wall_dt
+        self.ref_time = ref
+        self._ref_anchored = math.isfinite(ref)
+        return dt
