@@ -606,12 +606,18 @@ def run(a) -> dict:
         for kind, at in a.fault:
             victim = 'rig' if kind == 'rig-partition' else 'log'
             _sleep_until(t0 + at)
-            t_cut = time.monotonic()
+            # the times bracket what the `ip` commands did, each of which takes its time on a loaded
+            # machine (up to ~0.3 s seen): surely cut in [cut, heal_started], surely whole again after healed
+            t_asked = time.monotonic()
             net.partition(victim)
+            t_cut = time.monotonic()
             _sleep_until(t_cut + a.fault_length)
+            t_heal_start = time.monotonic()
             net.heal(victim)
             t_heal = time.monotonic()
-            info = {'kind': kind, 'host': victim, 'cut': t_cut - t0, 'healed': t_heal - t0, 'length': t_heal - t_cut}
+            info = {'kind': kind, 'host': victim, 'asked': t_asked - t0, 'cut': t_cut - t0,
+                    'heal_started': t_heal_start - t0, 'healed': t_heal - t0, 'length': t_heal - t_cut,
+                    'surely_cut': t_heal_start - t_cut}
             print(f'multihost: {victim} partitioned from t = {t_cut - t0:.3f} s to {t_heal - t0:.3f} s', flush=True)
             if victim == 'rig':
                 # the controller's view: a fault, then (fault policy 'recover') running again by itself

@@ -125,7 +125,8 @@ def test_a_rig_partition_ends_in_zero_volts_and_the_controller_recovers_by_itsel
     assert faults['rc'] == 0, faults['stdout']
     res = faults['res']
     rig = next(f for f in res['faults'] if f['host'] == 'rig')
-    assert rig['length'] == pytest.approx(0.3, abs=0.05)
+    # (the partition lasted what was asked; how much longer the `ip` commands took is the machine's)
+    assert rig['surely_cut'] >= 0.3 - 1e-3, rig
     # the sim stopped the motor one command timeout after the last command reached it
     zero = rig['sim_zero_volt_after_last_command_ms']
     assert zero is not None and COMMAND_TIMEOUT * 1e3 - 5 <= zero <= COMMAND_TIMEOUT * 1e3 + 25, rig
@@ -146,6 +147,9 @@ def test_a_log_partition_leaves_control_alone_and_the_bag_counts_the_gap(faults)
               and log['cut'] <= e['t'] <= log['healed'] + 0.2]
     assert not during, during
     assert log['controller_fault_code'] == 0 or log['controller_fault_after_cut_ms'] > 1e3 * (log['length'] + 0.2)
-    # the bag shows the gap: most of the 120 samples of the 300 ms are missing, not made up
-    expected = log['length'] * RATE
+    # the bag shows the gap: most of the 120 samples of the 300 ms surely cut are missing, not made up
+    # (counted from when the cut was in effect: the `ip` command took 0.1 s and more beside a busy
+    # process, and 35 missing of 158 "expected" from the command's start was a short cut, not a bag
+    # that made samples up)
+    expected = log['surely_cut'] * RATE
     assert log['log_bag_joint_states_missing_around_fault'] >= 0.5 * expected, log

@@ -41,6 +41,15 @@ def test_stamps_that_cannot_be_sample_times_fall_back_to_the_wall_time_and_are_c
     assert clock.fallbacks == 1
 
 
+def test_after_a_freeze_an_old_sample_does_not_make_the_step_short():
+    """Frozen for 5 s, the controller first takes a sample queued 5 s ago (2.5 ms after its last):
+    the step is the 5 s that passed, which the loop refuses as a stall (bad_dt), not 2.5 ms."""
+    clock = SampleClock(T)
+    clock.anchor(20.0)
+    assert clock.step(5.0, 20.0 + T, fresh=True) == 5.0
+    assert clock.fallbacks == 1
+
+
 def test_clock_source_is_the_wall_time_and_a_bad_source_is_refused():
     clock = SampleClock(T, source='clock')
     clock.anchor(0.0)
@@ -61,10 +70,14 @@ def test_the_reference_is_read_on_the_samples_clock_and_follows_the_wall_clock()
     np.testing.assert_allclose(steps, T, atol=0.005 * 0.0015)      # the tick's jitter is not in it ...
     lag = np.array([n - r for n, r in times])[50:]
     assert np.all(np.abs(lag) < 0.0015)                           # ... and it stays with the wall clock
-    # the samples' clock jumps 100 ms ahead of the wall's (a publisher that skipped samples):
-    # the reference goes back on the wall clock
-    clock.step(T, 400 * T + 0.1, True, times[-1][0] + T)
-    assert clock.ref_time == times[-1][0] + T
+    # a publisher whose clock runs 0.3 % fast for 20 s: the reference stays within 2 ms of the wall
+    clock = SampleClock(T)
+    lags = []
+    for k in range(8000):
+        now = 200.0 + k * T
+        clock.step(T, k * T * 1.003, True, now)
+        lags.append(now - clock.ref_time)
+    assert max(abs(x) for x in lags) < 0.002 and clock.fallbacks == 0
 
 
 def _first_move(source: str, jitter: float, seed: int = 1):

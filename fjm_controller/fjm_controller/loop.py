@@ -221,8 +221,8 @@ class ControlLoop:
             estimator that can predict does so instead of correcting with them (measured on
             the live stack: a 2.4 V one-tick spike in the middle of a move otherwise)
         ref_dt : s the reference's clock moved since the previous step, if not ``dt``: a live
-            node samples the reference at its tick's time, while ``dt`` is the samples' spacing
-            (:mod:`fjm_controller.sample_clock`); the shaper follows the reference's clock
+            node reads the reference on the samples' clock slewed towards the wall clock
+            (:attr:`fjm_controller.sample_clock.SampleClock.ref_time`); the shaper follows it
         """
         try:
             return self._step(link_angle, motor_angle, reference, dt, exact_state, fresh, ref_dt)

@@ -14,7 +14,12 @@ So a step with a fresh sample integrates over ``stamp - t``, where ``t`` is the 
 observer is at; a step without one (the estimator predicts over a missing sample) over the wall
 time, and ``t`` moves on by it. Where the stamps cannot be trusted (the first step, a spacing
 under half a period or over ``max_dt``: a publisher's clock that jumped, or stamps that are not
-sample times), the wall time is used and counted.
+sample times), or where they part from the wall time by more than ``max_gap`` (4 periods), the
+wall time is used and counted. The stamps are there to take out a jitter of a millisecond or
+two, not to overrule the clock: after the controller was frozen for 5 s, the first sample it
+took was one from 5 s ago, 2.5 ms after the last it had used (DDS delivers what queued up in
+order); stepped over 2.5 ms, the loop drove on that old state and ran the link into its limit,
+where over the wall time it is a stall (``bad_dt``) and the fault policy restarts the loop.
 
 The reference must move on the same clock: sampled at the tick's own time, a tick 0.9 ms late
 reads the reference 0.9 ms further on while the state is 2.5 ms newer, and mid-move (6 rad/s)
@@ -83,7 +88,7 @@ class SampleClock:
         if fresh:
             if self.source == 'stamps' and self._t is not None:
                 spacing = stamp - self._t
-                if 0.5 * self.period <= spacing <= self.max_dt:
+                if 0.5 * self.period <= spacing <= self.max_dt and abs(spacing - wall_dt) <= 4.0 * self.period:
                     dt = spacing
                 else:
                     self.fallbacks += 1
