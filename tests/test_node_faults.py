@@ -61,7 +61,9 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         js = probe.subscribe('/joint_states', JointState)
         true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: len(state) > 400, 60, 'the controller to run')
+        # (this probe's own subscriptions match in their own time: beside two busy processes it had
+        # 400 controller states and no true state yet)
+        procs.wait_for(lambda: len(state) > 400 and len(true) > 10, 60, 'the controller and the sim to run')
         wait_until_driving(probe, state)
         fields = true.last().layout.dim[0].label.split(',')
         assert fields == ['t', 'x1', 'x2', 'x3', 'x4', 'u_applied', 'd']
