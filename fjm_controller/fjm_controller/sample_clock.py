@@ -6,16 +6,17 @@ observer and the law (eq. (7), (21)) over the time between two *ticks* predicts 
 3.2 ms and then corrects with angles taken 2.5 ms after the previous ones: at 5 rad/s the
 innovation is 3.5 mrad, two counts, and u kicks. Offline (case 1, d = 50 N*m, encoders), a tick
 jitter of 0.3 ms (half-normal) took the total variation of u over the first 0.6 s from 24.2 V to
-51-58 V with the tick's time, 0.6 ms to 94-105 V; with the samples' spacing it stayed at
-24.3-24.7 V (``tests/test_sample_clock.py``). The stamps must then be sample times: the sim's
-are, the bridge maps the MCU's clock onto the host's (:mod:`fjm_bridge.stamps`).
+51-58 V with the tick's time, 0.6 ms to 94-105 V; with the samples' spacing (and the reference
+on their clock, below) it stayed at 24.5-24.9 V (``tests/test_sample_clock.py``). The stamps must
+then be sample times: the sim's are, the bridge maps the MCU's clock onto the host's
+(``fjm_bridge.link.Sample.sampled``).
 
 So a step with a fresh sample integrates over ``stamp - t``, where ``t`` is the stamp time the
 observer is at; a step without one (the estimator predicts over a missing sample) over the wall
 time, and ``t`` moves on by it. Where the stamps cannot be trusted (the first step, a spacing
 under half a period or over ``max_dt``: a publisher's clock that jumped, or stamps that are not
-sample times), or where they part from the wall time by more than ``max_gap`` (4 periods), the
-wall time is used and counted. The stamps are there to take out a jitter of a millisecond or
+sample times), or where they part from the wall time by more than 4 periods, the wall time is
+used and counted. The stamps are there to take out a jitter of a millisecond or
 two, not to overrule the clock: after the controller was frozen for 5 s, the first sample it
 took was one from 5 s ago, 2.5 ms after the last it had used (DDS delivers what queued up in
 order); stepped over 2.5 ms, the loop drove on that old state and ran the link into its limit,
