@@ -131,6 +131,23 @@ def _state(rec, since):
     return [(t, dict(zip(f, m.data))) for _, t, m in rec.snapshot() if t >= since]
 
 
+def _ticks(rec, since):
+    """``(tau, state)`` of the controller's ticks from ``since`` (ROS time, s), tau on the controller's clock.
+
+    A tick's time is the stamp of the sample it used plus that sample's age at the tick (the host
+    clock), not when this process received the message: beside busy processes this process, which
+    also integrates the plant, is starved and receives the messages late and in bursts (a tick
+    0.5 s into a merge was received 0.6 s after the fault it followed, beside two busy processes).
+    """
+    f = rec.last().layout.dim[0].label.split(',')
+    out = []
+    for _, _, m in rec.snapshot():
+        s = dict(zip(f, m.data))
+        if s['sample_stamp'] > 0 and s['sample_stamp'] + s['sample_age'] >= since:
+            out.append((s['sample_stamp'] + s['sample_age'] - since, s))
+    return out
+
+
 def _driving(samples, settle=0.6):
     """The ``(tau, state)`` samples of a driving controller, less those up to ``settle`` s after a
     tick that was not: a transient fault (this process's plant starved for ``stale_timeout``)
@@ -160,30 +177,27 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         t_sent = time.monotonic()
         t_sent_ros = probe.node.get_clock().now().nanoseconds * 1e-9
         probe.sleep(2.6)
-        ramp = _driving([(t - t_sent, s) for t, s in _state(state, t_sent)])
+        ramp = _driving(_ticks(state, t_sent_ros))
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
         pts = [JointTrajectoryPoint(positions=[0.4]), JointTrajectoryPoint(positions=[0.6])]
         pts[0].time_from_start.sec = 0
         pts[1].time_from_start.sec = 1
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=pts))
-        t_traj = time.monotonic()
+        t_traj_ros = probe.node.get_clock().now().nanoseconds * 1e-9
         time.sleep(2.2)
-        traj = _driving([(t - t_traj, s) for t, s in _state(state, t_traj)])
+        traj = _driving(_ticks(state, t_traj_ros))
         with plant.lock:
             x1 = plant.history[-1][1]
         skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)
     # after the shaper's 0.5 s merge the reference is the stream extrapolated at 0.2 rad/s: between
     # two ticks it grows by 0.2 rad/s times the controller's own measured periods in between
-    late = [s for tau, s in ramp if tau > 0.9]
+    late = [(tau, s) for tau, s in ramp if tau > 0.9]
     assert len(late) > 100
-    for s in late:
-        assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9)
-    # x_ref grows at 0.2 rad/s of the controller's clock: the slope of x_ref over the ticks' own
-    # times (the stamp of the sample each used plus its age at the tick: on the host clock, not
-    # when this process, which may be starved, received the message)
-    late = [s for s in late if s['enabled'] == 1.0 and s['sample_stamp'] > 0]
-    t_tick = np.array([s['sample_stamp'] + s['sample_age'] - t_sent_ros for s in late])
-    x_ref = np.array([s['x_ref'] for s in late])
+    for tau, s in late:
+        assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9), f'at {tau:.3f} s'
+    # x_ref grows at 0.2 rad/s of the controller's clock (the ticks' own times)
+    t_tick = np.array([tau for tau, _ in late])
+    x_ref = np.array([s['x_ref'] for _, s in late])
     assert np.polyfit(t_tick, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
     # and it starts from the sample's position, 0.1 rad, at its receipt (delivery took ~ms)
     assert x_ref[0] == pytest.approx(0.1 + 0.2 * t_tick[0], abs=0.01)
