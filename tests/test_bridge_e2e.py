@@ -67,18 +67,18 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
                     msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
     res['msgs'] = msgs
     res['freeze'] = monitor.longest()
-    res['controller_period'] = _longest_controller_period(msgs)
+    res['controller_period'] = _longest_state(msgs)
     return res
 
 
-def _longest_controller_period(msgs) -> float:
-    """Longest controller tick period over the run (s): a freeze of the machine when >> 2.5 ms."""
+def _longest_state(msgs, field: str = 'period') -> float:
+    """Largest ``field`` of /fjm/controller_state over the run (s): ``period``, a freeze of the
+    machine when >> 2.5 ms; ``sample_age``, how long a tick had to use an old sample."""
     cs, ref = msgs.get('/fjm/controller_state'), msgs.get('/fjm/reference')
     if not cs or not ref:
         return 0.0
     t0 = ref[0][0]
-    fields = cs[0][1].layout.dim[0].label.split(',')
-    k = fields.index('period')
+    k = cs[0][1].layout.dim[0].label.split(',').index(field)
     return max((m.data[k] for t, m in cs if t0 <= t <= t0 + DURATION), default=0.0)
 
 

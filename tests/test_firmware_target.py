@@ -353,6 +353,11 @@ def _disturbed(res) -> str:
     gap = max((b - a for a, b in zip(t_us, t_us[1:]) if b > a), default=0) * 1e-6
     if gap >= MCU_STALL:
         why.append(f'the emulated MCU skipped its ticks for {gap * 1e3:.0f} ms (QEMU held up)')
+    # the bridge's samples stopped reaching the controller (seen: 22 ms at the start of the move,
+    # P.O. 1.1 %; a replay with that run's timing gives 1.23 %): the host held up the bridge or DDS
+    age = e2e._longest_state(res['msgs'], 'sample_age')
+    if age >= MCU_STALL:
+        why.append(f'the controller went {age * 1e3:.0f} ms without a new sample (the bridge held up)')
     return '; '.join(w for w in why if w)
 
 
