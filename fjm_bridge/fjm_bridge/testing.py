@@ -76,6 +76,19 @@ class EmulatorProcess:
             if line.startswith(prefix):
                 return line
 
+    def drain(self) -> None:
+        """Forget the lines not yet waited for: the next :meth:`wait_for` sees only later ones.
+
+        Call it before causing an event that an earlier test may also have caused on the same
+        emulator (a watchdog trip while a test stalled the MCU), so that wait_for cannot return
+        the old one.
+        """
+        while True:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                return
+
     def send(self, command: str) -> None:
         self.proc.stdin.write(command + '\n')
         self.proc.stdin.flush()
