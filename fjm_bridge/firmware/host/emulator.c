@@ -643,6 +643,13 @@ int main(int argc, char **argv)
             event("EVENT reconnect pty=%s", g_pty);
         }
         if (now >= next_tick) {
+            /* Bytes that reached the pty while this process was not scheduled first: on the
+             * chip the UART's interrupt takes each byte as it arrives, so a late tick must not
+             * trip the watchdog on commands that came in time and wait in the pty (seen beside
+             * busy processes: a trip, then the queued command switched the output on again). */
+            if (g_connected) {
+                rx_bytes(now);
+            }
             g_tick_late_ns = now - next_tick;
             do_tick(now);
             g_tick_late_ns = 0;
