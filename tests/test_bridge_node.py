@@ -261,8 +261,8 @@ def test_a_frozen_host_is_stopped_by_the_mcu_watchdog_within_50_ms(rig):
     rig.wait_healthy()
     rig.ctl.volts, rig.ctl.active = 3.0, True
     time.sleep(0.3)
-    # the MCU's watchdog also tripped in earlier tests of this rig (a stalled MCU, late frames):
-    # their EVENT lines are still queued, and one of them is not this freeze's
+    # the MCU's watchdog may have tripped in earlier tests of this rig (a stalled MCU, late
+    # frames): such EVENT lines would still be queued, and none of them is this freeze's
     rig.emu.drain()
     os.kill(rig.bridge.pid, signal.SIGSTOP)      # the bridge freezes: nothing reaches the MCU
     try:

@@ -643,9 +643,10 @@ int main(int argc, char **argv)
             event("EVENT reconnect pty=%s", g_pty);
         }
         if (now >= next_tick) {
-            /* Bytes that reached the pty while this process was not scheduled first: on the
-             * chip the UART's interrupt takes each byte as it arrives, so a late tick must not
-             * trip the watchdog on commands that came in time and wait in the pty (a trip, then
+            /* Before each tick, the bytes that reached the pty while this process was not
+             * scheduled: on the chip the UART's interrupt takes each byte as it arrives, so a
+             * late tick must not trip the watchdog on commands that came in time and wait in
+             * the pty (a trip, then
              * the queued command would switch the output on again: one way the frozen-host test
              * can see a voltage after the watchdog event, beside busy processes). */
             if (g_connected) {
