@@ -6,11 +6,12 @@
 corrupts 1e-3 of the bytes in both directions: the loop must still settle, and no /joint_states
 value may be one the MCU did not send.
 
-One deviation from the sim stack's run, measured and explained in fjm_bridge/README.md: this
-machine (a VM) freezes for 10-100 ms about twice a second, and a run that failed while such a
-freeze of the whole machine hit it (> 20 ms, seen by fjm_bridge.testing.FreezeMonitor, a
-SCHED_FIFO 90 loop; a freeze during the move costs overshoot) is run again, up to 3 runs; the
-failure message lists them. A run without a freeze must meet the floors the first time.
+One deviation from the sim stack's run, measured and explained in fjm_bridge/README.md: a run
+that failed while the machine disturbed it (:func:`_disturbed`: a freeze of the whole machine
+> 20 ms, seen by fjm_bridge.testing.FreezeMonitor, a SCHED_FIFO 90 loop; a controller tick 10 ms
+late or on a 10-ms-old sample in the move; the MCU's watchdog tripping while the reference ran) is
+run again, up to 3 runs; the failure message lists them. A run without such a disturbance must
+meet the floors the first time, and the third run must meet them whatever happened to it.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
         emu.flush_logs()
         tx = emu.tx_states()
         stats = emu.stats()
-    res = {'rc': proc.returncode, 'stdout': stdout, 'tx': tx, 'emu': stats, 'out': out}
+        events = [line for line in emu.lines if line.startswith('EVENT')]
+    res = {'rc': proc.returncode, 'stdout': stdout, 'tx': tx, 'emu': stats, 'out': out, 'events': events}
     metrics = out / 'report' / 'metrics.json'
     res['seg'] = json.loads(metrics.read_text())['segments'][0] if metrics.is_file() else None
     msgs: dict = {}
@@ -71,15 +73,16 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
     return res
 
 
-def _longest_state(msgs, field: str = 'period') -> float:
-    """Largest ``field`` of /fjm/controller_state over the run (s): ``period``, a freeze of the
-    machine when >> 2.5 ms; ``sample_age``, how long a tick had to use an old sample."""
+def _longest_state(msgs, field: str = 'period', within: float = DURATION) -> float:
+    """Largest ``field`` of /fjm/controller_state over the first ``within`` s of the run (s):
+    ``period``, a freeze of the machine when >> 2.5 ms; ``sample_age``, how long a tick had to
+    use an old sample."""
     cs, ref = msgs.get('/fjm/controller_state'), msgs.get('/fjm/reference')
     if not cs or not ref:
         return 0.0
     t0 = ref[0][0]
     k = cs[0][1].layout.dim[0].label.split(',').index(field)
-    return max((m.data[k] for t, m in cs if t0 <= t <= t0 + DURATION), default=0.0)
+    return max((m.data[k] for t, m in cs if t0 <= t <= t0 + within), default=0.0)
 
 
 def _within_floors(seg) -> bool:
@@ -92,7 +95,54 @@ def _frozen(res) -> str:
     return f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine" if res['freeze'] >= FREEZE else ''
 
 
-def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=True, disturbed=_frozen):
+HICCUP = 0.010          # s: a tick period or a sample age this long (4 periods) is the loop held up
+MOVE = 1.0              # s after the reference: the move, where a hiccup costs overshoot
+
+
+def _watchdog_trips_in_run(res) -> list:
+    """The MCU's watchdog trips while the reference ran, as s after it (the emulator's EVENT lines).
+
+    A trip there means no command reached the MCU for its watchdog time (50 ms): the output was
+    off mid-move. The trips before the reference (start-up) and after the run (the stack stops)
+    are the design's.
+    """
+    ref, tx = res['msgs'].get('/fjm/reference'), res['tx']
+    if not ref or not tx:
+        return []
+    t0, out = ref[0][0], []
+    t_us = [x['t_us'] for x in tx]
+    for line in res.get('events', []):
+        if not line.startswith('EVENT watchdog'):
+            continue
+        t = int(line.split('t_us=', 1)[1].split()[0])
+        x = tx[min(range(len(tx)), key=lambda i: abs(t_us[i] - t))]     # MCU time -> wall clock
+        at = x['write_ns'] * 1e-9 - (x['t_us'] - t) * 1e-6 - t0
+        if 0.0 <= at <= DURATION:
+            out.append(at)
+    return out
+
+
+def _disturbed(res) -> str:
+    """Why the machine, not the stack's logic, may have decided this run ('' if nothing did).
+
+    Besides a freeze of the whole machine: the loop held up in the move (a controller tick 10 ms
+    late or on a 10-ms-old sample; seen in CI, never in a run of its own, quiet or beside a busy
+    process: 14 of 14 runs 0.4 %), or the MCU's watchdog tripping while the reference ran (seen
+    twice in CI with P.O. 2.2 % and 3.8 %: the bridge forwarded no command for 50 ms).
+    """
+    why = [_frozen(res)]
+    period = _longest_state(res['msgs'], 'period', MOVE)
+    age = _longest_state(res['msgs'], 'sample_age', MOVE)
+    if max(period, age) >= HICCUP:
+        why.append(f'the loop was held up in the move (tick period {period * 1e3:.0f} ms, '
+                   f'sample age {age * 1e3:.0f} ms)')
+    trips = _watchdog_trips_in_run(res)
+    if trips:
+        why.append('the MCU watchdog tripped at ' + ', '.join(f'{t:.3f}' for t in trips) + ' s')
+    return '; '.join(w for w in why if w)
+
+
+def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=True, disturbed=_disturbed):
     """Run; run again (up to ``attempts``) only while a failed run was disturbed by the machine.
 
     ``disturbed(res)`` says how ('' if not); each result gets it as ``res['disturbed']``.
@@ -109,10 +159,9 @@ def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=
 def _explain(res, earlier=()) -> str:
     text = (f"segment {res['seg']}; longest freeze of the machine {res['freeze'] * 1e3:.0f} ms, "
             f"longest controller period {res['controller_period'] * 1e3:.0f} ms; "
-            f"emulator {res['emu']}\n{res['stdout'][-1500:]}")
+            f"disturbed: {res.get('disturbed') or 'no'}; emulator {res['emu']}\n{res['stdout'][-1500:]}")
     for k, e in enumerate(earlier):
-        text = (f"attempt {k + 1} was hit by a {e['freeze'] * 1e3:.0f} ms freeze of the machine and failed "
-                f"(rc {e['rc']}, {e['seg']})\n") + text
+        text = f"attempt {k + 1} failed (rc {e['rc']}, {e['seg']}); disturbed: {e['disturbed']}\n" + text
     return text
 
 

@@ -63,12 +63,32 @@ def _run(tmp: Path, args) -> dict:
     return {'rc': proc.returncode, 'stdout': stdout, 'res': res, 'left': left, 'longest_freeze': longest}
 
 
+HICCUP = 0.015      # s: a sample -> command latency this long (6 periods) is the loop held up
+
+
+def _disturbed(run) -> str:
+    """Why the machine, not the link or the stack, may have decided this run ('' if nothing did):
+    a freeze of the whole machine over 20 ms, or the loop held up on its own hosts (a sample ->
+    command latency of 15 ms or more; 2 ms at p99 on a quiet machine; 25 ms, 7 % of ticks held and
+    P.O. 0.56 % in the one run of CI that failed here)."""
+    why = []
+    if run['longest_freeze'] >= 0.02:
+        why.append(f"a {run['longest_freeze'] * 1e3:.0f} ms freeze of the machine")
+    worst = (run['res'].get('latency') or {}).get('max')
+    if worst is not None and worst >= HICCUP:
+        why.append(f'a {worst * 1e3:.0f} ms sample -> command latency')
+    return '; '.join(why)
+
+
 def _run_retrying(tmp_path_factory, args, ok) -> dict:
-    """Run; again (up to 3) only when a failed run was hit by a freeze of the machine over 20 ms."""
+    """Run; again (up to 3) only while a failed run was disturbed by the machine (:func:`_disturbed`)."""
+    earlier = []
     for i in range(3):
         run = _run(tmp_path_factory.mktemp('multihost'), args)
-        if (run['rc'] == 0 and ok(run['res'])) or run['longest_freeze'] < 0.02:
+        run['disturbed'], run['earlier'] = _disturbed(run), earlier
+        if (run['rc'] == 0 and ok(run['res'])) or not run['disturbed']:
             break
+        earlier.append(f"run {i + 1} failed, disturbed by {run['disturbed']}")
     return run
 
 
@@ -79,9 +99,14 @@ def _floors_met(res: dict) -> bool:
                                   for s in segs)
 
 
+def _bag_complete(res: dict) -> bool:
+    counts = (res.get('bag') or {}).get('counts') or {}
+    return bool(counts) and all(c['messages'] - c.get('held', 0) >= 0.97 * c['expected'] for c in counts.values())
+
+
 @pytest.fixture(scope='module')
 def case1(tmp_path_factory):
-    return _run_retrying(tmp_path_factory, ['--duration', '8'], _floors_met)
+    return _run_retrying(tmp_path_factory, ['--duration', '8'], lambda res: _floors_met(res) and _bag_complete(res))
 
 
 @pytest.fixture(scope='module')
@@ -101,10 +126,11 @@ def test_case1_across_hosts_meets_the_floors_of_one_host(case1):
     segs = res['metrics']['segments']
     assert len(segs) == 2, segs
     assert segs[0]['to'] == pytest.approx(math.pi / 2) and segs[1]['to'] == pytest.approx(-math.pi / 2)
+    why = f"{case1['earlier']}; this run disturbed by {case1['disturbed'] or 'nothing'}"
     for seg in segs:
-        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= 0.45, seg
-        assert seg['overshoot_pct'] <= 0.5, seg
-        assert abs(seg['steady_state_error_rad']) <= COUNT, seg
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= 0.45, (seg, why)
+        assert seg['overshoot_pct'] <= 0.5, (seg, why)
+        assert abs(seg['steady_state_error_rad']) <= COUNT, (seg, why)
     assert not case1['left'], 'namespaces left behind'
 
 
@@ -115,7 +141,7 @@ def test_the_log_hosts_bag_is_complete(case1):
         c = bag['counts'][topic]
         # one per period; a tick held for a late sample publishes its state once more (controller_node)
         n = c['messages'] - c.get('held', 0)
-        assert n >= 0.97 * c['expected'], (topic, c)
+        assert n >= 0.97 * c['expected'], (topic, c, case1['earlier'], case1['disturbed'])
         assert n <= 1.03 * c['expected'], (topic, c)
     # every sample of the rig reached the log host: no stamp is missing
     assert bag['joint_states_missing'] <= 0.01 * RATE * 8, bag

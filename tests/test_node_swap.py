@@ -29,6 +29,9 @@ from std_msgs.msg import Float64  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 
+PLANT_PRIORITY = 50     # SCHED_FIFO of the test's plant: the sim node's realtime_priority default
+
+
 class ProbePlant:
     """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz.
 
@@ -83,7 +86,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     # stale_timeout: this shared VM stalls now and then for tens of ms; the test is about the seam
     ctl = procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
                       params={'stale_timeout': 0.25})
-    with Probe('swap_probe') as probe:
+    with Probe('swap_probe', realtime=PLANT_PRIORITY) as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         diag = probe.subscribe('/diagnostics', DiagnosticArray)
@@ -165,17 +168,22 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     from std_msgs.msg import Float64MultiArray
     procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
                 params={'stale_timeout': 0.25})
-    with Probe('ref_probe') as probe:
+    with Probe('ref_probe', realtime=PLANT_PRIORITY) as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
-        # one point with a velocity: a stream sample, held and extrapolated as p + v tau
+        # one point with a velocity: a stream sample, held and extrapolated as p + v tau from its
+        # header stamp (a streaming client stamps its samples; with a zero stamp tau would run
+        # from the receipt, which a loaded machine delays: 80 ms seen)
         pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
-        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
+        stamp = probe.node.get_clock().now()
+        stream = JointTrajectory(joint_names=['link_joint'], points=[pt])
+        stream.header.stamp = stamp.to_msg()
+        probe.publish('/fjm/reference', stream)
         t_sent = time.monotonic()
-        t_sent_ros = probe.node.get_clock().now().nanoseconds * 1e-9
+        t_sent_ros = stamp.nanoseconds * 1e-9
         probe.sleep(2.6)
         ramp = _driving(_ticks(state, t_sent_ros))
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
@@ -199,7 +207,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     t_tick = np.array([tau for tau, _ in late])
     x_ref = np.array([s['x_ref'] for _, s in late])
     assert np.polyfit(t_tick, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
-    # and it starts from the sample's position, 0.1 rad, at its receipt (delivery took ~ms)
+    # and it starts from the sample's position, 0.1 rad, at its stamp
     assert x_ref[0] == pytest.approx(0.1 + 0.2 * t_tick[0], abs=0.01)
     # the trajectory: from 0.4 towards 0.6 rad within 1 s, then held at 0.6 rad
     mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
