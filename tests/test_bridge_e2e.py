@@ -127,8 +127,10 @@ def _disturbed(res) -> str:
 
     Besides a freeze of the whole machine: the loop held up in the move (a controller tick 10 ms
     late or on a 10-ms-old sample; seen in CI, never in a run of its own, quiet or beside a busy
-    process: 14 of 14 runs 0.4 %), or the MCU's watchdog tripping while the reference ran (seen
-    twice in CI with P.O. 2.2 % and 3.8 %: the bridge forwarded no command for 50 ms).
+    process: 14 of 14 runs 0.4 %), or the MCU's watchdog tripping while the reference ran (no
+    command reached the MCU for 50 ms: its output was off mid-move). The two CI runs that failed
+    here (P.O. 2.2 % and 3.8 %, ticks 11 and 15 ms long) counted 3 trips; a run needs 1 to 3 (at
+    start-up, and when the stack stops), so whether one was mid-run is not known: their logs are gone.
     """
     why = [_frozen(res)]
     period = _longest_state(res['msgs'], 'period', MOVE)
