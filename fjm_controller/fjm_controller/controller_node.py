@@ -444,8 +444,11 @@ class SynergeticNode(Node):
         self.references += 1
 
     def _start_ns(self, msg: JointTrajectory, now: int) -> int:
-        """When a reference's time starts on the ticks' monotonic clock (ns): its ``header.stamp``
-        (ROS time), or ``now`` (its receipt) for a zero stamp, as joint_trajectory_controller does."""
+        """Return when a reference's time starts on the ticks' monotonic clock, ns.
+
+        Its ``header.stamp`` (ROS time), or ``now`` (its receipt) for a zero stamp, as
+        joint_trajectory_controller does.
+        """
         stamp = msg.header.stamp
         if stamp.sec == 0 and stamp.nanosec == 0:
             return now
