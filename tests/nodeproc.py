@@ -344,15 +344,9 @@ class Probe:
 
     It uses an rclpy context of its own, so tests may create and close probes freely.
     Every blocking call has a timeout. Close it (or use ``with Probe() as probe``).
-
-    ``realtime``: a SCHED_FIFO priority for this process's threads while the probe is open
-    (0: leave them alone), for a probe that stands in for the sim or the rig: they run at
-    ``realtime_priority`` 50 (the sim's default), and a plant integrated at normal priority
-    beside a busy process fell to 155 samples/s and warped its own time. Ignored without the
-    privilege; the threads go back to normal scheduling when the probe closes.
     """
 
-    def __init__(self, name: str = 'fjm_probe', executor: str = 'events', realtime: int = 0):
+    def __init__(self, name: str = 'fjm_probe', executor: str = 'events'):
         import rclpy
         from rclpy.signals import SignalHandlerOptions
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -371,10 +365,6 @@ class Probe:
         self._closed = False
         self._thread = threading.Thread(target=self._spin, name=f'{name}-spin', daemon=True)
         self._thread.start()
-        self._realtime = realtime > 0
-        if self._realtime:
-            from fjm_description.ros_common import set_realtime_priority
-            set_realtime_priority(realtime)
 
     def _spin(self) -> None:
         while not self._closed and self.context.ok():
@@ -468,12 +458,6 @@ class Probe:
             return
         self._closed = True
         self._thread.join(timeout=2.0)
-        if self._realtime:
-            for tid in os.listdir('/proc/self/task'):
-                try:
-                    os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
-                except OSError:      # the thread has ended
-                    pass
         try:
             self.executor.shutdown()
         except Exception:

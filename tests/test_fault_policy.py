@@ -100,6 +100,28 @@ def test_the_fit_of_quantised_samples_gives_the_velocity_of_the_motion(v0, a):
     assert y1 == enc.measure(0.3 + v0 * 0.1 + 0.5 * a * 0.01)
 
 
+def test_a_burst_after_a_gap_does_not_make_an_over_speed():
+    """A link at 1 rad/s whose publisher stalled for 150 ms (less than the swap tests' stale_timeout,
+    so the stream counts as unbroken), then caught up with three samples stamped 51 us apart across
+    a count boundary. A fit through them alone takes one count in 51-102 us for the velocity (15-31
+    rad/s; 30.65 rad/s seen in a test's plant, over the URDF's 30 rad/s: a latched fault on
+    recovery); the burst is one sample, and the velocity is nowhere near that."""
+    enc = Encoder.from_config(P.link_encoder)
+    fit = MotionFit(0.1)
+    for k in range(81):                                  # 0.2 s at 400 Hz
+        t = k * DT
+        fit.add(t, enc.measure(0.3 + t), enc.measure(0.3 + t))
+    t_b = 0.35                                           # the burst straddles a count boundary
+    while enc.measure(0.3 + t_b) == enc.measure(0.3 + t_b + 51e-6):
+        t_b += 1e-6
+    for k in range(3):
+        t = t_b + k * 51e-6
+        fit.add(t, enc.measure(0.3 + t), enc.measure(0.3 + t))
+    y1, v1, y3, v3 = fit.estimate()
+    assert abs(v1) <= 2.0 and abs(v3) <= 2.0, (v1, v3)
+    assert y1 == enc.measure(0.3 + t)                   # the newest angle is kept
+
+
 def test_the_fit_keeps_its_window_and_forgets_on_clear():
     fit = MotionFit(0.05)
     for k in range(100):

@@ -84,17 +84,24 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     # holding against 50 N*m needs about -50/30 V: more than the 1 V limit set below
     assert sum(held) / len(held) < -1.2, f'mean u {sum(held) / len(held):.2f} V'
 
+    t_req = time.monotonic()
     res = probe.set_parameters('synergetic', {'plant.u_max': 1})   # an integer, as `ros2 param set` sends it
-    t_set = time.monotonic()
     assert res[0].successful, res[0].reason
     assert probe.get_parameters('synergetic', ['plant.u_max']) == {'plant.u_max': 1.0}
-    time.sleep(0.5)
+    # judged from the controller's first voltage at the new limit, not from the service's answer:
+    # 1 V cannot hold the link against d, which reaches the position limit (a latched fault)
+    # 0.86 s after the change (fjm_sim.plant.Plant), and a loaded machine delays the answer
+    # (a window from the answer on held 91 voltages, the fault cutting it short)
+    assert probe.wait_for(lambda: any(m.data == -1.0 for _, t, m in u.snapshot() if t > t_req), 5), \
+        'no voltage at the new limit'
+    t_eff = next(t for _, t, m in u.snapshot() if t > t_req and m.data == -1.0)
+    probe.wait_for(lambda: time.monotonic() > t_eff + 0.45, 5)
     skip_if_stalled(state)
-    after = [m.data for _, t, m in u.snapshot() if t > t_set + 0.02]
+    after = [m.data for _, t, m in u.snapshot() if t_eff <= t <= t_eff + 0.45]
     assert len(after) > 100
     assert max(abs(v) for v in after) <= 1.0 + 1e-12
-    assert min(after) == pytest.approx(-1.0), 'the law asks for more than 1 V, so u sits at the new limit'
-    st = [m.data for _, t, m in state.snapshot() if t > t_set + 0.02]
+    assert sum(v == -1.0 for v in after) > 0.5 * len(after), 'the law asks for more than 1 V, so u sits at the limit'
+    st = [m.data for _, t, m in state.snapshot() if t_eff <= t <= t_eff + 0.45]
     assert all(s[i_en] == 1.0 for s in st)
     assert sum(s[i_sat] for s in st) > 0.5 * len(st)
     assert min(s[i_unsat] for s in st) < -1.0

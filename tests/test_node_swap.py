@@ -29,9 +29,6 @@ from std_msgs.msg import Float64  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 
-PLANT_PRIORITY = 50     # SCHED_FIFO of the test's plant: the sim node's realtime_priority default
-
-
 class ProbePlant:
     """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz.
 
@@ -86,7 +83,7 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     # stale_timeout: this shared VM stalls now and then for tens of ms; the test is about the seam
     ctl = procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
                       params={'stale_timeout': 0.25})
-    with Probe('swap_probe', realtime=PLANT_PRIORITY) as probe:
+    with Probe('swap_probe') as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         diag = probe.subscribe('/diagnostics', DiagnosticArray)
@@ -168,7 +165,7 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     from std_msgs.msg import Float64MultiArray
     procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
                 params={'stale_timeout': 0.25})
-    with Probe('ref_probe', realtime=PLANT_PRIORITY) as probe:
+    with Probe('ref_probe') as probe:
         plant = ProbePlant(probe)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,

@@ -119,13 +119,20 @@ class MotionFit:
     many quantised samples has far less noise than a difference of two, and a parabola follows a
     link that swings or falls while the drive was off.
 
+    Samples closer than ``min_spacing`` to the one before are merged into it (the newer angles
+    win): a publisher that catches up sends bursts whose stamps are microseconds apart, and a fit
+    through such clusters takes one count between two of them for the velocity (seen: 30.65 rad/s,
+    a latched over-speed fault on recovery, from a test's plant stamped 51 us apart).
+
     Parameters
     ----------
     window : s of samples to fit
+    min_spacing : s, the smallest stamp spacing kept (1 ms: a 400 Hz or 1 kHz stream is kept whole)
     """
 
-    def __init__(self, window: float = 0.1):
+    def __init__(self, window: float = 0.1, min_spacing: float = 0.001):
         self.window = float(window)
+        self.min_spacing = float(min_spacing)
         self._t: collections.deque = collections.deque()
         self._y1: collections.deque = collections.deque()
         self._y3: collections.deque = collections.deque()
@@ -139,8 +146,11 @@ class MotionFit:
     def add(self, t: float, y1: float, y3: float) -> None:
         """A sample at ``t`` (s) of the link and motor angles (rad)."""
         ts = self._t
-        if ts and t <= ts[-1]:
-            t = ts[-1] + 1e-6      # equal stamps (a burst read at once): keep the order
+        if ts and t - ts[-1] < self.min_spacing:     # a burst: this sample replaces the one before
+            t = max(t, ts[-1])
+            ts.pop()
+            self._y1.pop()
+            self._y3.pop()
         ts.append(t)
         self._y1.append(y1)
         self._y3.append(y3)
