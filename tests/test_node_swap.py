@@ -171,16 +171,11 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
-        # one point with a velocity: a stream sample, held and extrapolated as p + v tau from its
-        # header stamp (a streaming client stamps its samples; with a zero stamp tau would run
-        # from the receipt, which a loaded machine delays: 80 ms seen)
+        # one point with a velocity: a stream sample, held and extrapolated as p + v tau
         pt = JointTrajectoryPoint(positions=[0.1], velocities=[0.2])
-        stamp = probe.node.get_clock().now()
-        stream = JointTrajectory(joint_names=['link_joint'], points=[pt])
-        stream.header.stamp = stamp.to_msg()
-        probe.publish('/fjm/reference', stream)
+        t_sent_ros = probe.node.get_clock().now().nanoseconds * 1e-9
+        probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
         t_sent = time.monotonic()
-        t_sent_ros = stamp.nanoseconds * 1e-9
         probe.sleep(2.6)
         ramp = _driving(_ticks(state, t_sent_ros))
         # several points: a trajectory from receipt (zero stamp), 0.6 rad at 1 s, then held
@@ -204,8 +199,10 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     t_tick = np.array([tau for tau, _ in late])
     x_ref = np.array([s['x_ref'] for _, s in late])
     assert np.polyfit(t_tick, x_ref, 1)[0] == pytest.approx(0.2, rel=0.02)
-    # and it starts from the sample's position, 0.1 rad, at its stamp
-    assert x_ref[0] == pytest.approx(0.1 + 0.2 * t_tick[0], abs=0.01)
+    # and it starts from the sample's position, 0.1 rad, at its receipt: after the publish, by the
+    # delivery (~ms; 80 ms seen on a loaded machine, so up to 0.1 s here)
+    # (and up to 5 mrad either way: the reference is read on the samples' clock, within 20 ms of the wall)
+    assert 0.1 + 0.2 * (t_tick[0] - 0.1) - 5e-3 <= x_ref[0] <= 0.1 + 0.2 * t_tick[0] + 5e-3, (t_tick[0], x_ref[0])
     # the trajectory: from 0.4 towards 0.6 rad within 1 s, then held at 0.6 rad
     mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
     assert mid and all(0.4 < x < 0.6 for x in mid)

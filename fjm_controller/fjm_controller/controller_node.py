@@ -12,8 +12,7 @@ subscribes ``/joint_states`` (sensor_msgs/JointState; keep-last 1, best effort: 
 subscribes ``/fjm/reference`` (trajectory_msgs/JointTrajectory, joint_names must hold ``link_joint``)
     **One point**: a streamed sample. positions, and velocities / accelerations where
     given (else 0), held and extrapolated to each tick as ``p + v tau + a tau^2/2``
-    (``tau`` since ``header.stamp``; zero stamp = since receipt), so a stream is continuous
-    between messages and a stamped one does not lag by its delivery.
+    (``tau`` since receipt), so a stream is continuous between messages.
     **Several points**: a trajectory, sampled by ``time_from_start`` from
     ``header.stamp`` (zero stamp = on receipt) with
     :class:`fjm_controller.trajectories.PointTrajectory`; the last point is held after it.
@@ -428,7 +427,7 @@ class SynergeticNode(Node):
                 a = float(pt.accelerations[j]) if len(pt.accelerations) > j else 0.0
                 if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(a)):
                     return self._reject('non-finite point')
-                self._stream = (p, v, a, self._start_ns(msg, now))
+                self._stream = (p, v, a, now)
                 self._ref_mode = 'stream'
             else:
                 times = [d.time_from_start.sec + d.time_from_start.nanosec * _NS for d in pts]
@@ -437,22 +436,16 @@ class SynergeticNode(Node):
                 acc = [pt.accelerations[j] for pt in pts] \
                     if vel is not None and all(len(pt.accelerations) > j for pt in pts) else None
                 traj = self.loop.shaper.fit_trajectory(PointTrajectory(times, pos, vel, acc))
-                self._traj, self._traj_t0 = traj, self._start_ns(msg, now)
+                stamp = msg.header.stamp
+                if stamp.sec == 0 and stamp.nanosec == 0:
+                    t0 = now
+                else:  # header.stamp in ROS time -> the monotonic clock of the ticks
+                    t0 = now - (self.get_clock().now().nanoseconds - (stamp.sec * 1_000_000_000 + stamp.nanosec))
+                self._traj, self._traj_t0 = traj, t0
                 self._ref_mode = 'trajectory'
         except (IndexError, ValueError, TypeError) as exc:
             return self._reject(str(exc))
         self.references += 1
-
-    def _start_ns(self, msg: JointTrajectory, now: int) -> int:
-        """Return when a reference's time starts on the ticks' monotonic clock, ns.
-
-        Its ``header.stamp`` (ROS time), or ``now`` (its receipt) for a zero stamp, as
-        joint_trajectory_controller does.
-        """
-        stamp = msg.header.stamp
-        if stamp.sec == 0 and stamp.nanosec == 0:
-            return now
-        return now - (self.get_clock().now().nanoseconds - (stamp.sec * 1_000_000_000 + stamp.nanosec))
 
     def _reject(self, why: str) -> None:
         self.references_rejected += 1
@@ -461,8 +454,8 @@ class SynergeticNode(Node):
     def _reference(self, now: int) -> ReferenceSample:
         mode = self._ref_mode
         if mode == 'stream':
-            p, v, a, t_start = self._stream
-            tau = max(now - t_start, 0) * _NS      # (a stamp ahead of this host's clock: held until then)
+            p, v, a, t_rx = self._stream
+            tau = (now - t_rx) * _NS
             return ReferenceSample(p + v * tau + 0.5 * a * tau * tau, v + a * tau, a)
         if mode == 'trajectory':
             return self._traj.sample((now - self._traj_t0) * _NS)
