@@ -275,6 +275,24 @@ def skip_if_stalled(state_items: Iterable) -> None:
     pytest.skip(f'the controller latched bad_dt: this machine stalled it (longest tick {longest * 1e3:.0f} ms)')
 
 
+def ticks_before_fault(rec: 'Recording', n: int = 12) -> str:
+    """The last ``n`` /fjm/controller_state messages up to the first fault, for a failure message.
+
+    Their period, sample age, speed estimates and voltage tell a runaway from an estimate that
+    jumped ('' when no message has a fault).
+    """
+    items = rec.snapshot()
+    if not items:
+        return ''
+    f = items[-1][2].layout.dim[0].label.split(',')
+    k = next((i for i, (_, _, m) in enumerate(items) if m.data[f.index('fault')] != 0.0), None)
+    if k is None:
+        return ''
+    keys = ('period', 'sample_age', 'x2_hat', 'x4_hat', 'u_unsat', 'error', 'fault')
+    rows = [' '.join(f'{key} {m.data[f.index(key)]:.4g}' for key in keys) for _, _, m in items[max(0, k - n):k + 1]]
+    return 'ticks up to the first fault:\n' + '\n'.join(rows)
+
+
 def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 60.0,
                        node: str = '/synergetic') -> None:
     """Wait until the controller drives the motor: ten state messages in a row enabled, no fault.

@@ -23,7 +23,7 @@ from fjm_controller.loop import ControlLoop  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
-from nodeproc import CONFIG, Probe, skip_if_stalled, wait_until_driving  # noqa: E402
+from nodeproc import CONFIG, Probe, skip_if_stalled, ticks_before_fault, wait_until_driving  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -111,7 +111,8 @@ def test_controller_closes_the_loop_on_another_joint_state_publisher(procs):
     why = (f'link at {last[-1]:.4f} rad, setpoint {target} rad; longest tick period '
            f'{worst[1]["period"] * 1e3:.1f} ms at {worst[0] - t_sent:.3f} s, first saturation at '
            f'{sat[0] if sat else None} s; controller {counters[-1] if counters else None}; faults '
-           f'{sorted({(round(t - t_sent, 3), r["fault"]) for t, r in rows if r["fault"]})[:5]}')
+           f'{sorted({(round(t - t_sent, 3), r["fault"]) for t, r in rows if r["fault"]})[:5]}; '
+           f'{ticks_before_fault(state)}')
     # (30 mrad: this test process integrates the plant, and a hiccup of its own time-warps it)
     assert max(abs(x - target) for x in last) < 0.03, why
     # on a steady 400 Hz stream nearly every tick finds its sample: a tick waits for a late
@@ -189,12 +190,13 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         with plant.lock:
             x1 = plant.history[-1][1]
         skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)
+        fault = ticks_before_fault(state)
     # after the shaper's 0.5 s merge the reference is the stream extrapolated at 0.2 rad/s: between
     # two ticks it grows by 0.2 rad/s times the controller's own measured periods in between
     late = [(tau, s) for tau, s in ramp if tau > 0.9]
-    assert len(late) > 100
+    assert len(late) > 100, fault
     for tau, s in late:
-        assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9), f'at {tau:.3f} s'
+        assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9), f'at {tau:.3f} s; {fault}'
     # x_ref grows at 0.2 rad/s of the controller's clock (the ticks' own times)
     t_tick = np.array([tau for tau, _ in late])
     x_ref = np.array([s['x_ref'] for _, s in late])
@@ -207,5 +209,5 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
     mid = [s['x_ref'] for tau, s in traj if 0.6 < tau < 0.9]
     assert mid and all(0.4 < x < 0.6 for x in mid)
     end = [s['x_ref'] for tau, s in traj if tau > 1.6]
-    assert end and all(x == pytest.approx(0.6, abs=1e-3) for x in end)
+    assert end and all(x == pytest.approx(0.6, abs=1e-3) for x in end), fault
     assert x1 == pytest.approx(0.6, abs=0.01)

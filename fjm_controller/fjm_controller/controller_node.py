@@ -550,8 +550,9 @@ class SynergeticNode(Node):
         # once per fault, not per tick: the log says what the counters cannot
         age = (now - self._rx_ns) * _NS if self._rx_ns is not None else math.inf
         where = f'last sample {age * 1e3:.1f} ms ago, dt {dt * 1e3:.3f} ms'
-        if self.policy.fault == 'limit':
-            where = self.loop.limit_violation
+        if self.policy.fault == 'limit':   # with the timing, to tell a runaway from an estimate that jumped
+            where = (f'{self.loop.limit_violation}; {where}; {self.held_ticks} held, '
+                     f'{self.predicted_ticks} predicted ticks')
         elif self.policy.fault == 'implausible_measurement':
             where = jump
         if latched:

@@ -264,8 +264,9 @@ class ControlLoop:
         self._x_hat = x
         if lim is not None:
             m = self.limit_margin
-            why = lim.link.violation(y1, x[1], m) or lim.motor.violation(y3, x[3], m)
-            if why:
+            link, motor = lim.link.violation(y1, x[1], m), lim.motor.violation(y3, x[3], m)
+            why = (f'link {link}' if link else '') or (f'motor {motor}' if motor else '')
+            if why:          # which joint: the message says
                 self.limit_violation = why
                 return self._fault('limit', x)
         self._t += dt
