@@ -104,8 +104,8 @@ def test_a_burst_after_a_gap_does_not_make_an_over_speed():
     """A link at 1 rad/s whose publisher stalled for 150 ms (less than the swap tests' stale_timeout,
     so the stream counts as unbroken), then caught up with three samples stamped 51 us apart across
     a count boundary. A fit through them alone takes one count in 51-102 us for the velocity (15-31
-    rad/s; 30.65 rad/s seen in a test's plant, over the URDF's 30 rad/s: a latched fault on
-    recovery); the burst is one sample, and the velocity is nowhere near that."""
+    rad/s; 15.4 before the fix, half the URDF's 30 rad/s, and a latched fault on recovery at
+    the top of that range); the burst is one sample, and the velocity is nowhere near that."""
     enc = Encoder.from_config(P.link_encoder)
     fit = MotionFit(0.1)
     for k in range(81):                                  # 0.2 s at 400 Hz

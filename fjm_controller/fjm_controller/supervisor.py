@@ -121,8 +121,8 @@ class MotionFit:
 
     Samples closer than ``min_spacing`` to the one before are merged into it (the newer angles
     win): a publisher that catches up sends bursts whose stamps are microseconds apart, and a fit
-    through such clusters takes one count between two of them for the velocity (seen: 30.65 rad/s,
-    a latched over-speed fault on recovery, from a test's plant stamped 51 us apart).
+    through such a cluster takes one count within it for the velocity (15 rad/s for three samples
+    51 us apart after a gap, tests/test_fault_policy.py: a latched over-speed on recovery).
 
     Parameters
     ----------
