@@ -191,9 +191,10 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
             x1 = plant.history[-1][1]
         skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)
         fault = ticks_before_fault(state)
-    # after the shaper's 0.5 s merge the reference is the stream extrapolated at 0.2 rad/s: between
-    # two ticks it grows by 0.2 rad/s times the controller's own measured periods in between
-    late = [(tau, s) for tau, s in ramp if tau > 0.9]
+    # after the shaper's merge the reference is the stream extrapolated at 0.2 rad/s: between two
+    # ticks it grows by 0.2 rad/s times the controller's own measured periods in between (from 1 s
+    # on: the merge starts at the receipt, up to 0.1 s after the publish, and one ended at 0.905 s)
+    late = [(tau, s) for tau, s in ramp if tau > 1.0]
     assert len(late) > 100, fault
     for tau, s in late:
         assert s['x_ref_dot'] == pytest.approx(0.2, abs=1e-9), f'at {tau:.3f} s; {fault}'
