@@ -293,6 +293,24 @@ def ticks_before_fault(rec: 'Recording', n: int = 12) -> str:
     return 'ticks up to the first fault:\n' + '\n'.join(rows)
 
 
+def dump_recordings(path: 'str | Path', **recordings: 'Recording') -> Path:
+    """Write Float64MultiArray recordings to one CSV (topic, receipt time, the message's fields).
+
+    For a failure that the last ticks alone do not explain: the whole move, to read afterwards.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'w') as f:
+        for name, rec in recordings.items():
+            items = rec.snapshot()
+            if not items:
+                continue
+            f.write(f'# {name}: t_mono,{items[-1][2].layout.dim[0].label}\n')
+            for _, t_mono, m in items:
+                f.write(f'{name},{t_mono:.6f},' + ','.join(f'{v:.6g}' for v in m.data) + '\n')
+    return path
+
+
 def wait_until_driving(probe: 'Probe', state: 'Recording', timeout: float = 60.0,
                        node: str = '/synergetic') -> None:
     """Wait until the controller drives the motor: ten state messages in a row enabled, no fault.

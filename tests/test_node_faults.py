@@ -2,6 +2,7 @@
 
 * the controller dies (SIGKILL) -> the sim applies 0 V once the command timeout has passed;
 * commands beyond +-u_max or NaN -> the sim applies +-u_max or 0 V;
+* commands queued while the sim did not run -> applied from when they were sent, as on the rig;
 * /joint_states stops -> a transient fault: 0 V, WARN, and the controller resumes by itself once
   samples flow again, from their measured motion; with ``fault_policy: latch``, or repeated faster
   than ``max_transients`` allows, it latches (ERROR) until ``~/enable`` true;
@@ -119,6 +120,78 @@ def test_sim_clamps_commands_and_applies_zero_for_nan(procs):
             command.data = cmd
             ok = probe.wait_for(lambda: true.last().data[5] == expect, timeout=2)
             assert ok, f'command {cmd} V: the sim applies {true.last().data[5]} V, expected {expect} V'
+
+
+def _applied_against_sent(js, true, sent, t_from):
+    """Share of the sim's samples from ``t_from`` (system time, s) whose applied voltage is not the command sent last.
+
+    ``sent`` holds (system time of the publish, V). A sample's instant on that clock is its sim
+    time plus the sim's stamp offset. Samples within 1 ms of a change of command (the stamps' and
+    the sends' jitter), and those more than 40 ms after the last command (the test's own hiccup,
+    which the sim's 50 ms command timeout ends in 0 V), are not judged.
+    """
+    import bisect
+    offset = _sim_clock_offset(js.snapshot(), true.snapshot())
+    times = [t for t, _ in sent]
+    judged = wrong = 0
+    for _, _, m in true.snapshot():
+        w = m.data[0] + offset
+        i = bisect.bisect_right(times, w) - 1
+        if w < t_from or i < 1 or i + 1 >= len(times) or w - times[i] > 0.04:
+            continue
+        if sent[i][1] != sent[i - 1][1] and w - times[i] < 0.001 or \
+                sent[i + 1][1] != sent[i][1] and times[i + 1] - w < 0.001:
+            continue
+        judged += 1
+        wrong += m.data[5] != sent[i][1]
+    return wrong / max(judged, 1), judged
+
+
+@pytest.mark.parametrize('command_time, worst', [('sent', 0.03), ('received', None)])
+def test_commands_sent_while_the_sim_did_not_run_act_from_when_they_were_sent(procs, command_time, worst):
+    """A sim descheduled for 12 ms of every 30 (beside other real-time work) drives the motor as a rig would.
+
+    On the rig the MCU takes each command when it arrives. The sim takes the ones queued while it
+    did not run from their DDS send time, and a tick that wakes late leaves the catch-up to the
+    next one, by when they have come in (0-0.2 % of the samples judged wrong in 5 runs here).
+    Timed from their receipt (``command_time: received``, as before 20 Dec) the motor ran each
+    gap on the command before it: 11-22 % wrong, and the closed loop ran away (the motor past
+    30 rad/s) in 2 of 3 runs under this stop pattern.
+    """
+    import signal
+    sim = procs.start('sim', params_files=FILES[:1], params={'command_time': command_time})
+    with Probe('sent_probe') as probe:
+        js = probe.subscribe('/joint_states', JointState)
+        true = probe.subscribe('/fjm/sim/true_state', Float64MultiArray)
+        pub = probe.publisher('/fjm/motor_voltage', Float64)
+        procs.wait_for(lambda: pub.get_subscription_count() > 0, 60, 'the sim to subscribe')
+        sent = []
+        command = Float64()
+
+        def send():    # a 400 Hz "controller": +-1 V, a square wave of 40 ms
+            command.data = 1.0 if (len(sent) // 8) % 2 == 0 else -1.0
+            sent.append((time.time(), command.data))
+            pub.publish(command)
+        probe.timer(PERIOD, send)
+        procs.wait_for(lambda: len(true) > 40, 60, 'the sim to run')
+        t_from = time.time()
+        try:
+            for _ in range(40):
+                sim.signal_group(signal.SIGSTOP)
+                time.sleep(0.012)
+                sim.signal_group(signal.SIGCONT)
+                time.sleep(0.018)
+        finally:
+            sim.signal_group(signal.SIGCONT)
+        t_end = time.time()
+        assert probe.wait_for(lambda: true.last().data[0] + _sim_clock_offset(js.snapshot(), true.snapshot())
+                              > t_end, timeout=10)
+        share, judged = _applied_against_sent(js, true, [c for c in sent if c[0] <= t_end], t_from)
+        assert judged > 200, f'{judged} samples judged'
+        if worst is not None:
+            assert share < worst, f'{share:.1%} of {judged} samples got another voltage than the one sent last'
+        else:       # the receipt's time: the gaps ran on the old command
+            assert share > 0.05, f'{share:.1%} of {judged} samples wrong: the stops did not bite'
 
 
 class FakeEncoders:

@@ -78,9 +78,18 @@ def test_a_new_voltage_limit_takes_effect_on_the_next_ticks(stack):
     probe, u, state, ctl = stack
     f = _fields(state)
     i_sat, i_unsat, i_en = f.index('saturated'), f.index('u_unsat'), f.index('enabled')
-    time.sleep(0.5)
+    i_ref, i_err = f.index('x_ref'), f.index('error')
+
+    def settled():
+        m = state.last()
+        return m is not None and m.data[i_en] == 1.0 and abs(m.data[i_ref] - 0.3) < 1e-9 and abs(m.data[i_err]) < 0.01
+    assert probe.wait_for(settled, timeout=5), 'the link did not settle at 0.3 rad'
+    t_settled = time.monotonic()
+    probe.wait_for(lambda: time.monotonic() > t_settled + 0.2, 5)
     skip_if_stalled(state)
-    held = [m.data for m in u.messages()[-200:]]
+    # the voltages of 0.2 s at rest (a time, not a count: a count reached back before the move)
+    held = [m.data for _, t, m in u.snapshot() if t >= t_settled]
+    assert len(held) > 20
     # holding against 50 N*m needs about -50/30 V: more than the 1 V limit set below
     assert sum(held) / len(held) < -1.2, f'mean u {sum(held) / len(held):.2f} V'
 

@@ -18,7 +18,7 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from fjm_description.limits import load_limits  # noqa: E402
-from nodeproc import CONFIG, Probe, ticks_before_fault, wait_until_driving  # noqa: E402
+from nodeproc import CONFIG, Probe, dump_recordings, ticks_before_fault, wait_until_driving  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -68,8 +68,9 @@ def stack(procs):
                        'the controller to run')
         wait_until_driving(probe, state)
         _hold(probe)
-        assert probe.wait_for(lambda: _at(true, TARGET), timeout=10), \
-            'the link did not reach the target; ' + ticks_before_fault(state)
+        if not probe.wait_for(lambda: _at(true, TARGET), timeout=10):
+            dump = dump_recordings(procs.log_dir / 'move.csv', state=state, true=true)
+            pytest.fail(f'the link did not reach the target (the move: {dump}); ' + ticks_before_fault(state))
         yield probe, sim, ctl, true, state, diag
 
 

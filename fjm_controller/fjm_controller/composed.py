@@ -61,7 +61,9 @@ _PERIOD, _ENABLED, _SAMPLE_STAMP, _SAMPLE_AGE = 10, 16, 18, 19
 
 
 def _subscription(node, topic: str):
-    return next(s for s in node.subscriptions if s.topic_name == topic)
+    # the sim takes its commands itself (fjm_sim.sim_node.SimNode.command_subscription)
+    subs = [*node.subscriptions, getattr(node, 'command_subscription', None)]
+    return next(s for s in subs if s is not None and s.topic_name == topic)
 
 
 def _publisher(node, topic: str):

@@ -110,10 +110,16 @@ PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 #: Subscriptions that must act on the newest sample only (``/joint_states`` in the controller,
-#: ``/fjm/motor_voltage`` in the sim): depth 1, so old samples never pile up; best effort
+#: ``/fjm/motor_voltage`` in the bridge): depth 1, so old samples never pile up; best effort
 #: matches reliable and best-effort publishers alike.
 LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+#: Subscriptions that apply every message at its own time (``/fjm/motor_voltage`` in the sim, by
+#: the send time): 0.25 s of a 400 Hz stream, so the commands sent while the subscriber did not
+#: run all reach it (with depth 1 only the newest did, and the motor ran the gap on an old one).
+TIMED_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                             reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 
 #: Subscriptions where no message may be lost (``/fjm/reference``: a trajectory is sent once).
 RELIABLE_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -585,7 +591,7 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
 
 __all__ = [
     'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
-    'PUBLISHER_QOS', 'LATEST_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
+    'PUBLISHER_QOS', 'LATEST_QOS', 'TIMED_INPUT_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
     'attach_parameter_validation', 'Diagnostics', 'make_executor', 'set_realtime_priority', 'StopSignal',
     'spin_until_stopped', 'run_node', 'run_nodes',

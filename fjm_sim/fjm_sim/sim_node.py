@@ -25,10 +25,20 @@ inelastic by default: :class:`fjm_sim.plant.EndStops`).
 
 Topics
 ------
-subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 1, newest wins)
-    Applied from the moment it is received (the integration splits at each
-    receipt), clamped to +-``plant.u_max``; NaN is applied as 0 V.
-    ``command_timeout`` s after the last command the motor gets 0 V.
+subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 100, each at its time)
+    Applied from the moment it was sent (``command_time: sent``, the DDS source timestamp,
+    :func:`fjm_sim.command_clock.effective_time`; the integration splits there), clamped to
+    +-``plant.u_max``; NaN is applied as 0 V. ``command_timeout`` s after the last command
+    the motor gets 0 V. Why the send time: on the rig the MCU takes a command in the moment it
+    arrives, whatever the host does. A sim process that does not run for a while (beside other
+    real-time work) finds the commands of the gap queued when it wakes; timed from their receipt
+    the motor ran the gap on an old command, an actuator delay no rig has (tests/test_node_faults.py),
+    and with the sim stopped for 15 ms of every 30 the closed loop ran away (the motor past
+    30 rad/s, a latched ``limit`` fault) in 3 of 3 runs; with the send time in none of 3.
+    The tick takes the commands in itself, before it integrates; one that wakes more than two
+    periods late leaves the catch-up to the next tick, by when the commands of the gap have come
+    in (the DDS threads woke with it). ``command_time: received``: from the receipt (the tick
+    that takes it in).
 publishes ``/joint_states`` (sensor_msgs/JointState)
     ``link_joint``, ``motor_joint``: position = the encoder reading (rad,
     quantised, :class:`fjm_sim.encoder.Encoder`), velocity = the backward
@@ -55,7 +65,7 @@ step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
 the first ``/fjm/reference`` on, its time counted from there); ``friction.coulomb``
 (N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
 x3, x4]; ``drive_gates_disturbance``; ``drive_off_damping``; ``end_stops``, ``end_stops_restitution``;
-``wait_for_command``; ``publish_true_state``; ``velocity_window``;
+``wait_for_command``; ``publish_true_state``; ``velocity_window``; ``command_time`` (sent | received);
 ``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
 validated (a bad value is refused with the allowed range) and take effect at the
 next tick; ``initial_state``, ``wait_for_command``, ``disturbance.start_on_reference``,
@@ -67,17 +77,20 @@ from __future__ import annotations
 import math
 import sys
 import time
+from typing import Optional
 
 from fjm_description.config import ConfigError, Range, plant_from_parameters
 from fjm_description.limits import load_limits
-from fjm_description.ros_common import (LATEST_QOS, PUBLISHER_QOS, RELIABLE_INPUT_QOS, Diagnostics, ParamSpec,
+from fjm_description.ros_common import (PUBLISHER_QOS, RELIABLE_INPUT_QOS, TIMED_INPUT_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
                                         labelled_array, run_node, unknown_overrides)
+from fjm_sim.command_clock import COMMAND_TIMES, effective_time
 from fjm_sim.disturbance import StartingAt, from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
 from fjm_sim.plant import DRIVE_OFF_DAMPING, EndStops, Friction, Plant, clamp
 
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -134,6 +147,9 @@ SIM_PARAMETERS = {
                                   '/fjm/motor_voltage, so a disturbance cannot act before a controller runs',
                                   read_only=True),
     'publish_true_state': ParamSpec(True, None, 'publish /fjm/sim/true_state (for evaluation)'),
+    'command_time': ParamSpec('sent', Range(choices=COMMAND_TIMES),
+                              'a command acts from when it was sent (the DDS source timestamp, as on the rig, '
+                              'whose MCU is never descheduled) or from when this node received it'),
     'velocity_window': ParamSpec(8, Range(1, 1000), 'samples of the /joint_states velocity difference'),
     'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
     'realtime_priority': ParamSpec(50, Range(0, 99), 'SCHED_FIFO priority of the node (0: normal scheduling; '
@@ -175,6 +191,8 @@ class SimNode(Node):
         self._u_cmd = 0.0
         self._t_cmd = None
         self._pending = []          # (t_ns, u) received since the last tick, in order
+        self._last_cmd_ns = 0       # when the newest command acts (monotonic ns): later ones never act before
+        self._deferred = False      # this late tick left the catch-up to the next one
         self.commands = 0
         self.bad_commands = 0
         self.timeouts = 0
@@ -190,7 +208,12 @@ class SimNode(Node):
         self._js_pub = self.create_publisher(JointState, '/joint_states', PUBLISHER_QOS)
         self._true = labelled_array(TRUE_STATE_FIELDS)
         self._true_pub = self.create_publisher(type(self._true), '/fjm/sim/true_state', PUBLISHER_QOS)
-        self.create_subscription(Float64, '/fjm/motor_voltage', self._on_command, LATEST_QOS)
+        # taken by the tick itself, with each command's send time (_take_commands), not by the
+        # executor: rclpy's EventsExecutor cannot hand a callback the message info, and taken
+        # before the tick, the commands queued while this process did not run would act late
+        self.command_subscription = self.create_subscription(Float64, '/fjm/motor_voltage', self._on_command,
+                                                             TIMED_INPUT_QOS)
+        self._subscriptions.remove(self.command_subscription)
         # the scenario's t = 0 seen here, not by whoever started the stack: a runner on a loaded
         # machine may see the first setpoint seconds late (measured: 4.2 s beside one busy process)
         self._ref_sub = self.create_subscription(JointTrajectory, '/fjm/reference', self._on_first_reference,
@@ -259,12 +282,44 @@ class SimNode(Node):
         self._timer = self.create_timer(self.period, self._tick, clock=self._steady)
 
     # -- input ------------------------------------------------------------------------------
-    def _on_command(self, msg: Float64) -> None:
+    def _on_command(self, msg: Float64, info: Optional[dict] = None) -> None:
         u = msg.data
         if not math.isfinite(u):
             self.bad_commands += 1   # never reaches the motor: 0 V
-        self._pending.append((time.monotonic_ns(), clamp(u, self.plant.p.u_max)))
+        now = time.monotonic_ns()
+        t = now
+        if self.params['command_time'] == 'sent' and info is not None:
+            t = effective_time(now, time.time_ns(), info.get('source_timestamp'), self._last_cmd_ns)
+        self._last_cmd_ns = t
+        self._pending.append((t, clamp(u, self.plant.p.u_max)))
         self.commands += 1
+
+    def _take_commands(self) -> None:
+        """Take in the commands that arrived and wait in the subscription, before integrating.
+
+        Each acts from its send time (``command_time: sent``). Taken by the executor, the commands
+        queued while this process did not run would come without it (and, if after the timer, once
+        the gap had been integrated on the old command).
+        """
+        sub = self.command_subscription
+        deliver = sub.callback      # fjm-composed hands its own voltages over and filters their DDS copies
+        try:
+            with sub.handle:
+                for _ in range(TIMED_INPUT_QOS.depth):
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        return
+                    if deliver == self._on_command:
+                        self._on_command(*taken)
+                    else:
+                        deliver(taken[0])
+        except InvalidHandle:       # destroyed: the node is shutting down
+            return
+
+    def destroy_node(self) -> None:
+        """Also the command subscription, which the node's own list no longer holds."""
+        self.command_subscription.destroy()
+        super().destroy_node()
 
     def _on_first_reference(self, msg: JointTrajectory) -> None:
         if self._d_start is not None:
@@ -305,9 +360,18 @@ class SimNode(Node):
             self.destroy_subscription(self._ref_sub)   # not from its own callback
             self._ref_sub = None
         now = time.monotonic_ns()
-        ros_now = self.get_clock().now().nanoseconds
         period_ns = self._period_ns
         due = self._next_due
+        if now - due > 2 * period_ns and not self._deferred and self._started:
+            # woken late (this process did not run): the commands sent meanwhile may still be on
+            # their way into the subscription (the DDS threads woke with this one); integrated now,
+            # the gap would run on the old command. The next tick, a period on at most, catches up
+            self._deferred = True
+            return
+        self._deferred = False
+        self._take_commands()
+        now = time.monotonic_ns()
+        ros_now = self.get_clock().now().nanoseconds
         if now - due > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
             self.stalls += 1
             self._t_int = due = now
