@@ -33,8 +33,9 @@ subscribes ``/fjm/motor_voltage`` (std_msgs/Float64, V; depth 100, each at its t
     arrives, whatever the host does. A sim process that does not run for a while (beside other
     real-time work) finds the commands of the gap queued when it wakes; timed from their receipt
     the motor ran the gap on an old command, an actuator delay no rig has (tests/test_node_faults.py),
-    and with the sim stopped for 15 ms of every 30 the closed loop ran away (the motor past
-    30 rad/s, a latched ``limit`` fault) in 3 of 3 runs; with the send time in none of 3.
+    and with the sim stopped for 12 ms of every 30 the closed loop ran away (the motor past
+    30 rad/s, a latched ``limit`` fault) in 2 of 3 runs; with the send time in none of 4 (none
+    of 3 at 15 ms of every 30; at 20 ms of every 35 it still does).
     The tick takes the commands in itself, before it integrates; one that wakes more than two
     periods late leaves the catch-up to the next tick, by when the commands of the gap have come
     in (the DDS threads woke with it). ``command_time: received``: from the receipt (the tick
