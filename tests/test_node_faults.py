@@ -204,6 +204,7 @@ class FakeEncoders:
         self.names = ('link_joint', 'motor_joint')
         self.running = True
         self.published: list[float] = []     # monotonic receipt-side times of the samples sent
+        self.stamps: list[float] = []        # their header stamps, ROS time s (the controller's clock)
         self._pub = probe.publisher('/joint_states', JointState)
         self._clock = probe.node.get_clock()
         self._msg = None
@@ -217,10 +218,12 @@ class FakeEncoders:
         # the angles move at `velocity` over wall time, late timer ticks or not
         self.link += self.velocity * dt
         self.motor += self.velocity * dt
-        self._msg = joint_state_msg(self._clock.now().to_msg(), self.link, self.motor, 0.0, 0.0, self._msg)
+        stamp = self._clock.now()
+        self._msg = joint_state_msg(stamp.to_msg(), self.link, self.motor, 0.0, 0.0, self._msg)
         self._msg.name = list(self.names)
         self._pub.publish(self._msg)
         self.published.append(time.monotonic())
+        self.stamps.append(stamp.nanoseconds * 1e-9)
 
 
 def _start_controller(procs, probe, stale_timeout, **params):
@@ -265,25 +268,42 @@ def _stop_samples(probe, enc, diag, state, u, stale):
     before = _values(_controller_status(diag, t_ready)[-1])
     enc.running = False
     t_stop = time.monotonic()
-    last_sample = enc.published[-1]
     skip_if_stalled(item for item in state.snapshot() if item[1] < t_stop + stale)
     # the first report of this outage, by its content (a report sent before it may arrive late)
     assert probe.wait_for(lambda: any('stale' in s.message for s in _controller_status(diag, t_stop)), timeout=3)
     status = [s for s in _controller_status(diag, t_stop) if 'stale' in s.message][0]
     assert int(_values(status)['stale_events']) >= int(before['stale_events']) + 1
+    last_sample, last_stamp = enc.published[-1], enc.stamps[-1]   # (a tick may have been under way at t_stop)
     volts = [(t, m.data) for _, t, m in u.snapshot() if t > t_stop]
     first_zero = next(t for t, v in volts if v == 0.0)
     # 0 V once stale_timeout has passed without a sample: not before (delays only add) ...
     assert first_zero - last_sample >= stale
-    # ... and within a couple of ticks after, plus the time the controller itself stalled,
-    # which does not count against the publisher (its ticks show it)
-    i_period = state.last().layout.dim[0].label.split(',').index('period')
-    slept = sum(m.data[i_period] - PERIOD for _, t, m in state.snapshot()
-                if last_sample < t <= first_zero + 0.01 and m.data[i_period] > 2 * PERIOD)
-    assert first_zero - last_sample <= stale + slept + 2 * PERIOD + 0.02
+    # ... and within a couple of ticks after, on the controller's clock: a tick's time is the stamp
+    # of the sample it used plus that sample's age (this process, which also runs the encoders,
+    # receives the ticks late beside busy processes: the first 0 V 426 ms after the last sample,
+    # received here, with no stall in the controller's ticks). The controller's own stalls do not
+    # count against the publisher (its tick periods show them).
+    assert probe.wait_for(lambda: any(s['enabled'] == 0.0 for _, s in _ticks_since(state, last_stamp)), timeout=3)
+    ticks = _ticks_since(state, last_stamp)
+    tau_off = next(tau for tau, s in ticks if s['enabled'] == 0.0)
+    assert tau_off >= stale
+    slept = sum(s['period'] - PERIOD for tau, s in ticks if tau <= tau_off and s['period'] > 2 * PERIOD)
+    assert tau_off <= stale + slept + 2 * PERIOD + 0.02, (tau_off, slept)
     assert all(v == 0.0 for t, v in volts if t >= first_zero)
     assert _field(state, 'fault') == 1.0 and _field(state, 'enabled') == 0.0
     return t_stop, status, before
+
+
+def _ticks_since(state, since):
+    """``(tau, fields)`` of the controller's ticks after ROS time ``since`` (s), tau on its clock."""
+    f = state.last().layout.dim[0].label.split(',')
+    out = []
+    for _, _, m in state.snapshot():
+        s = dict(zip(f, m.data))
+        tau = s['sample_stamp'] + s['sample_age'] - since
+        if s['sample_stamp'] > 0 and tau > 0:
+            out.append((tau, s))
+    return out
 
 
 def test_a_stale_stream_is_a_transient_fault_that_recovers_from_the_measured_motion(procs):

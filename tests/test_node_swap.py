@@ -20,7 +20,9 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_controller.loop import ControlLoop  # noqa: E402
-from fjm_description.ros_common import joint_state_msg  # noqa: E402
+from fjm_description.ros_common import (TIMED_INPUT_QOS, joint_state_msg, polled_subscription,  # noqa: E402
+                                        take_messages)
+from fjm_sim.command_clock import CommandTimeline  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
 from nodeproc import CONFIG, Probe, skip_if_stalled, ticks_before_fault, wait_until_driving  # noqa: E402
@@ -32,46 +34,53 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E
 class ProbePlant:
     """The plant inside the test: RK4 over the measured wall time, encoder JointStates at 400 Hz.
 
-    Its actuator is the sim's and the MCU's: a command acts for ``ControlLoop.ACTUATOR_TIMEOUT``
-    (50 ms) after its receipt, then 0 V. Without that a starved controller's last voltage acted for
-    as long as it was starved; one run beside a busy process then ended in a limit fault (30.23 rad/s),
-    most likely from that (3 of 3 passed with the timeout).
+    Its actuator is the sim's (fjm_sim.command_clock.CommandTimeline): a command acts from when it
+    was sent, for ``ControlLoop.ACTUATOR_TIMEOUT`` (50 ms) at most, then 0 V; as on the rig, whose
+    MCU takes a command in the moment it arrives. Timed from its receipt here, a command reached the
+    motor as late as this test process was starved: an actuator delay the rig does not have, which
+    ran the loop up to saturation (0.057 rad off the setpoint 1.5 s after the move, 26 % held ticks).
     """
+
+    #: s: a longer gap of this (starved) process is not integrated: the plant's time runs slower
+    MAX_GAP = 0.05
 
     def __init__(self, probe: Probe, rate: float = 400.0):
         cfg = load_plant_config()
         self.plant = Plant(cfg, substeps=10)
         self.link = Encoder.from_config(cfg.link_encoder)
         self.motor = Encoder.from_config(cfg.motor_encoder)
-        self.u = 0.0
-        self._t_cmd = -math.inf
+        self.actuator = CommandTimeline(int(ControlLoop.ACTUATOR_TIMEOUT * 1e9))
         self.voltages = 0
         self.lock = threading.Lock()
         self.history: list[tuple[float, float]] = []     # (monotonic s, true link angle rad)
         self._pub = probe.publisher('/joint_states', JointState)
-        probe.node.create_subscription(Float64, '/fjm/motor_voltage', self._on_u, 10)
+        # taken by the tick, with each command's send time (the probe's EventsExecutor cannot)
+        self._sub = polled_subscription(probe.node, Float64, '/fjm/motor_voltage', TIMED_INPUT_QOS)
         self._msg = None
         self._clock = probe.node.get_clock()
-        self._last = time.monotonic()
+        self._period_ns = int(1e9 / rate)
+        self._t_int = time.monotonic_ns()
+        self._deferred = False
         self.timer = probe.timer(1.0 / rate, self._tick)
 
-    def _on_u(self, msg: Float64) -> None:
-        self.u = msg.data
-        self._t_cmd = time.monotonic()
-        self.voltages += 1
-
     def _tick(self) -> None:
-        now = time.monotonic()
-        last, self._last = self._last, now
-        dt = min(now - last, 0.05)          # a starved test process: the plant's time runs slower
-        on = min(max(self._t_cmd + ControlLoop.ACTUATOR_TIMEOUT - last, 0.0), dt)
+        now = time.monotonic_ns()
+        if now - self._t_int > 2 * self._period_ns and not self._deferred:
+            self._deferred = True    # woken late: the gap's commands may still be on their way in
+            return
+        self._deferred = False
+        for msg, info in take_messages(self._sub, TIMED_INPUT_QOS.depth):
+            self.actuator.add(msg.data, time.monotonic_ns(), time.time_ns(), info.get('source_timestamp'))
+            self.voltages += 1
+        now = time.monotonic_ns()
+        t0 = max(self._t_int, now - int(self.MAX_GAP * 1e9))
         with self.lock:
             x = self.plant.x
-            if on > 0.0:
-                x = self.plant.step(self.u, on)
-            if dt - on > 0.0:
-                x = self.plant.step(0.0, dt - on)
-            self.history.append((now, x[0]))
+            for u, dt_ns in self.actuator.segments(t0, now):
+                if dt_ns > 0:
+                    x = self.plant.step(u, dt_ns * 1e-9)
+            self.history.append((now * 1e-9, x[0]))
+        self._t_int = now
         self._msg = joint_state_msg(self._clock.now().to_msg(), self.link.measure(x[0]),
                                     self.motor.measure(x[2]), 0.0, 0.0, self._msg)
         self._pub.publish(self._msg)

@@ -48,7 +48,7 @@ from fjm_description.config import RANGES, ConfigError, Range, check_message, de
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException  # noqa: E402
+from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -473,6 +473,35 @@ def set_realtime_priority(priority: int) -> str:
     return f'SCHED_FIFO priority {priority} on {len(tids)} threads'
 
 
+def polled_subscription(node, msg_type, topic: str, qos, callback: Optional[Callable] = None):
+    """A subscription that its owner takes in itself (:func:`take_messages`), never the executor.
+
+    For inputs that need each message's DDS source timestamp: rclpy's EventsExecutor fails ("null
+    argument to internal routine") on a callback that takes the message info. ``callback`` is kept
+    as ``sub.callback`` for the owner. The owner destroys it (``Node.destroy_node`` no longer sees it).
+    """
+    sub = node.create_subscription(msg_type, topic, callback or (lambda msg: None), qos)
+    node._subscriptions.remove(sub)
+    return sub
+
+
+def take_messages(sub, limit: int):
+    """Yield ``(msg, info)`` for up to ``limit`` messages waiting in ``sub``.
+
+    ``info`` holds the ``source_timestamp`` (ns, the publisher's system clock). Nothing once
+    ``sub`` is destroyed.
+    """
+    try:
+        with sub.handle:
+            for _ in range(limit):
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    return
+                yield taken
+    except InvalidHandle:       # destroyed: the node is shutting down
+        return
+
+
 def make_executor(kind: str = 'events', context=None):
     """Return an executor: ``'events'`` (default) or ``'single'``.
 
@@ -593,6 +622,7 @@ __all__ = [
     'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
     'PUBLISHER_QOS', 'LATEST_QOS', 'TIMED_INPUT_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
-    'attach_parameter_validation', 'Diagnostics', 'make_executor', 'set_realtime_priority', 'StopSignal',
+    'attach_parameter_validation', 'Diagnostics', 'polled_subscription', 'take_messages', 'make_executor',
+    'set_realtime_priority', 'StopSignal',
     'spin_until_stopped', 'run_node', 'run_nodes',
 ]

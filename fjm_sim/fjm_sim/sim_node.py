@@ -84,14 +84,14 @@ from fjm_description.config import ConfigError, Range, plant_from_parameters
 from fjm_description.limits import load_limits
 from fjm_description.ros_common import (PUBLISHER_QOS, RELIABLE_INPUT_QOS, TIMED_INPUT_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
-                                        labelled_array, run_node, unknown_overrides)
-from fjm_sim.command_clock import COMMAND_TIMES, effective_time
+                                        labelled_array, polled_subscription, run_node, take_messages,
+                                        unknown_overrides)
+from fjm_sim.command_clock import COMMAND_TIMES, CommandTimeline
 from fjm_sim.disturbance import StartingAt, from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
 from fjm_sim.plant import DRIVE_OFF_DAMPING, EndStops, Friction, Plant, clamp
 
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -188,16 +188,10 @@ class SimNode(Node):
         self._changed = False
         attach_parameter_validation(self, SIM_PARAMETERS, on_change=self._on_change)
 
-        # latest command: value (V, already clamped) and receipt time (monotonic ns)
-        self._u_cmd = 0.0
-        self._t_cmd = None
-        self._pending = []          # (t_ns, u) received since the last tick, in order
-        self._last_cmd_ns = 0       # when the newest command acts (monotonic ns): later ones never act before
+        self.actuator = CommandTimeline(self.timeout_ns)   # the voltage on the motor over time
         self._deferred = False      # this late tick left the catch-up to the next one
         self.commands = 0
         self.bad_commands = 0
-        self.timeouts = 0
-        self._timed_out = True
         self.ticks = 0
         self.missed = 0
         self.stalls = 0
@@ -212,9 +206,8 @@ class SimNode(Node):
         # taken by the tick itself, with each command's send time (_take_commands), not by the
         # executor: rclpy's EventsExecutor cannot hand a callback the message info, and taken
         # before the tick, the commands queued while this process did not run would act late
-        self.command_subscription = self.create_subscription(Float64, '/fjm/motor_voltage', self._on_command,
-                                                             TIMED_INPUT_QOS)
-        self._subscriptions.remove(self.command_subscription)
+        self.command_subscription = polled_subscription(self, Float64, '/fjm/motor_voltage', TIMED_INPUT_QOS,
+                                                        self._on_command)
         # the scenario's t = 0 seen here, not by whoever started the stack: a runner on a loaded
         # machine may see the first setpoint seconds late (measured: 4.2 s beside one busy process)
         self._ref_sub = self.create_subscription(JointTrajectory, '/fjm/reference', self._on_first_reference,
@@ -255,6 +248,8 @@ class SimNode(Node):
             self.motor_vel = DifferenceVelocity(self._vel_window)
         self.period = 1.0 / p['rate']
         self.timeout_ns = int(p['command_timeout'] * 1e9)
+        if getattr(self, 'actuator', None) is not None:
+            self.actuator.timeout_ns = self.timeout_ns
 
     def _on_change(self, params) -> None:
         for prm in params:
@@ -287,12 +282,9 @@ class SimNode(Node):
         u = msg.data
         if not math.isfinite(u):
             self.bad_commands += 1   # never reaches the motor: 0 V
-        now = time.monotonic_ns()
-        t = now
-        if self.params['command_time'] == 'sent' and info is not None:
-            t = effective_time(now, time.time_ns(), info.get('source_timestamp'), self._last_cmd_ns)
-        self._last_cmd_ns = t
-        self._pending.append((t, clamp(u, self.plant.p.u_max)))
+        sent = self.params['command_time'] == 'sent' and info is not None
+        self.actuator.add(clamp(u, self.plant.p.u_max), time.monotonic_ns(), time.time_ns() if sent else None,
+                          info.get('source_timestamp') if sent else None)
         self.commands += 1
 
     def _take_commands(self) -> None:
@@ -304,18 +296,11 @@ class SimNode(Node):
         """
         sub = self.command_subscription
         deliver = sub.callback      # fjm-composed hands its own voltages over and filters their DDS copies
-        try:
-            with sub.handle:
-                for _ in range(TIMED_INPUT_QOS.depth):
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                    if taken is None:
-                        return
-                    if deliver == self._on_command:
-                        self._on_command(*taken)
-                    else:
-                        deliver(taken[0])
-        except InvalidHandle:       # destroyed: the node is shutting down
-            return
+        for msg, info in take_messages(sub, TIMED_INPUT_QOS.depth):
+            if deliver == self._on_command:
+                self._on_command(msg, info)
+            else:
+                deliver(msg)
 
     def destroy_node(self) -> None:
         """Also the command subscription, which the node's own list no longer holds."""
@@ -330,24 +315,6 @@ class SimNode(Node):
         self.get_logger().info(f'first /fjm/reference: disturbance on from sim time {self._d_start:.4f} s')
 
     # -- the tick ---------------------------------------------------------------------------
-    def _advance(self, t0: int, t1: int) -> None:
-        """Integrate from t0 to t1 (monotonic ns) with the held command, 0 V after its timeout."""
-        if self._t_cmd is not None:
-            t_off = self._t_cmd + self.timeout_ns
-            if t_off < t1:
-                if t_off > t0:
-                    self._integrate(self._u_cmd, t_off - t0)
-                    t0 = t_off
-                self._u_cmd = 0.0
-                self._t_cmd = None
-                self.timeouts += 1
-                self._timed_out = True
-            else:
-                self._integrate(self._u_cmd, t1 - t0)
-                return
-        if t1 > t0:
-            self._integrate(0.0, t1 - t0)
-
     def _integrate(self, u: float, dt_ns: int) -> None:
         dt = dt_ns * 1e-9
         # sub-steps in proportion to the nominal period, so a short segment stays cheap
@@ -376,7 +343,7 @@ class SimNode(Node):
         if now - due > 1_000_000_000:   # stalled > 1 s (suspended?): do not integrate the gap
             self.stalls += 1
             self._t_int = due = now
-            self._pending = [(max(t, now), u) for t, u in self._pending]
+            self.actuator.pending = [(max(t, now), u) for t, u in self.actuator.pending]
         # every sample that is due is published, each with the state at its own time: a late
         # wake-up (a loaded machine) delays samples but drops none, up to MAX_CATCHUP
         late = now - due
@@ -394,23 +361,17 @@ class SimNode(Node):
         self._next_due = due
 
     def _integrate_to(self, t: int) -> None:
-        """Advance the plant to monotonic time ``t`` (ns), applying each command from its receipt."""
+        """Advance the plant to monotonic time ``t`` (ns), each command acting from its own time."""
         t0 = self._t_int
-        pending = self._pending
+        pending = self.actuator.pending
         if not self._started:
             if not pending or pending[0][0] > t:
                 self._t_int = t      # held at the initial state until the first command
                 return
             self._started = True     # sim time 0 = the first command
             t0 = pending[0][0]
-        while pending and pending[0][0] <= t:
-            t_rx, u = pending.pop(0)
-            if t_rx > t0:
-                self._advance(t0, t_rx)
-                t0 = t_rx
-            self._u_cmd, self._t_cmd = u, t_rx
-            self._timed_out = False
-        self._advance(t0, t)
+        for u, dt_ns in self.actuator.segments(t0, t):
+            self._integrate(u, dt_ns)
         self._t_int = max(t, t0)
 
     def _publish(self, due: int, now: int, ros_now: int) -> None:
@@ -447,7 +408,7 @@ class SimNode(Node):
             diag.level, diag.message = diag.WARN, ('waiting for /fjm/motor_voltage; ' +
                                                    ('holding the initial state' if not self._started
                                                     else 'applying 0 V'))
-        elif self._timed_out:
+        elif self.actuator.timed_out:
             diag.level, diag.message = diag.WARN, (f'no /fjm/motor_voltage for {self.params["command_timeout"]:g} s; '
                                                    'applying 0 V')
         elif self.bad_commands:
@@ -455,7 +416,7 @@ class SimNode(Node):
         else:
             diag.level, diag.message = diag.OK, 'running'
         diag.values.update(commands_received=self.commands, bad_commands=self.bad_commands,
-                           command_timeouts=self.timeouts, applied_voltage=self.plant.applied_voltage,
+                           command_timeouts=self.actuator.timeouts, applied_voltage=self.plant.applied_voltage,
                            samples=self.ticks, missed_samples=self.missed, stalls=self.stalls, sim_time=self.plant.t,
                            max_wakeup_delay=self._max_late * 1e-9,
                            link_angle=self.plant.x[0], disturbance=self.plant.disturbance_applied(self.plant.t),
