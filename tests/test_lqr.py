@@ -131,7 +131,8 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
         u = probe.subscribe('/fjm/motor_voltage', Float64)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
         joints = probe.subscribe('/joint_states', JointState)
-        procs.wait_for(lambda: len(u) > 400, 60, 'the controller to run')
+        # (the probe's own subscriptions may match late beside busy processes)
+        procs.wait_for(lambda: len(u) > 400 and len(joints) > 0, 60, 'the controller to run')
         wait_until_driving(probe, state)
         probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'],
                                                         points=[JointTrajectoryPoint(positions=[target])]))

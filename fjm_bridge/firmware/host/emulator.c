@@ -649,10 +649,12 @@ int main(int argc, char **argv)
              * the pty (a trip, then
              * the queued command would switch the output on again: one way the frozen-host test
              * can see a voltage after the watchdog event, beside busy processes). */
+            /* (late already while those bytes are read: their poll may trip the watchdog, and
+             * its EVENT line reports this lateness; set after them, it read 0) */
+            g_tick_late_ns = now - next_tick;
             if (g_connected) {
                 rx_bytes(now);
             }
-            g_tick_late_ns = now - next_tick;
             do_tick(now);
             g_tick_late_ns = 0;
             next_tick += period_ns;
