@@ -407,13 +407,31 @@ def test_a_jump_no_joint_can_make_latches(procs):
 def test_an_angle_beyond_the_urdf_limits_latches_a_limit_fault(procs):
     with Probe('limit_probe') as probe:
         enc, u, state, diag = _start_controller(procs, probe, 0.25)
-        t_l = time.monotonic()
-        enc.velocity = 10.0       # the link runs away at 10 rad/s (the fake encoders ignore the volts)
-        _latches(probe, state, diag, u, t_l, 7.0, 'limit')
-        # tripped past the soft limit (5.9 rad) plus the margin (0.2 rad), well short of the stops
         i_x1 = state.last().layout.dim[0].label.split(',').index('x1_hat')
-        driving = [m.data[i_x1] for _, t, m in state.since(t_l) if m.data[16] == 1.0]
-        assert driving and 5.9 < max(driving) <= 6.1 + 10.0 * 0.01
+        for attempt in range(3):
+            assert probe.wait_for(lambda: _controller_status(diag, 0.0), timeout=3), 'no /diagnostics'
+            before = int(_values(_controller_status(diag, 0.0)[-1])['predicted_ticks'])
+            t_l = time.monotonic()
+            enc.velocity = 10.0       # the link runs away at 10 rad/s (the fake encoders ignore the volts)
+            _latches(probe, state, diag, u, t_l, 7.0, 'limit')
+            driving = [m.data[i_x1] for _, t, m in state.since(t_l) if m.data[16] == 1.0]
+            status = [s for s in _controller_status(diag, t_l) if 'limit' in s.message][-1]
+            predicted = int(_values(status)['predicted_ticks']) - before
+            if (driving and max(driving) > 5.9) or predicted < 20 or attempt == 2:
+                break
+            # The speed limit tripped first, on the estimate: beside a busy process this test
+            # process, which runs the fake encoders, left the controller without samples for tens
+            # of ticks (72 predicted ticks, 36 rad/s estimated of a motor the fakes move at 10), and
+            # the observer predicts with the 12 V the law puts on a link that ignores them. Again,
+            # from 0 rad: the position limit is what this test is about.
+            enc.velocity, enc.link, enc.motor = 0.0, 0.0, 0.0
+            t_r = time.monotonic()    # (enabled on a sample of before, it trips again at once)
+            probe.wait_for(lambda: enc.published[-1] > t_r + 0.2, timeout=5)
+            assert probe.wait_for(lambda: probe.call(SetBool, '/synergetic/enable',
+                                                     SetBool.Request(data=True)).success, timeout=10), 'not enabled'
+            assert probe.wait_for(lambda: _field(state, 'enabled') == 1.0, timeout=5)
+        # tripped past the soft limit (5.9 rad) plus the margin (0.2 rad), well short of the stops
+        assert driving and 5.9 < max(driving) <= 6.1 + 10.0 * 0.01, (attempt, predicted, status.message)
 
 
 def test_wrong_joint_names_are_counted_and_the_loop_resumes_with_the_right_ones(procs):
