@@ -37,8 +37,9 @@ class ProbePlant:
     Its actuator is the sim's (fjm_sim.command_clock.CommandTimeline): a command acts from when it
     was sent, for ``ControlLoop.ACTUATOR_TIMEOUT`` (50 ms) at most, then 0 V; as on the rig, whose
     MCU takes a command in the moment it arrives. Timed from its receipt here, a command reached the
-    motor as late as this test process was starved: an actuator delay the rig does not have, which
-    ran the loop up to saturation (0.057 rad off the setpoint 1.5 s after the move, 26 % held ticks).
+    motor as late as this test process was starved: an actuator delay the rig does not have, most
+    likely what left the link 0.057 rad off the setpoint 1.5 s after the move in CI's run of a801b95
+    (26 % held ticks, saturation 0.5 s after the move ended).
     """
 
     #: s: a longer gap of this (starved) process is not integrated: the plant's time runs slower
