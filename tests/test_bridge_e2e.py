@@ -86,8 +86,9 @@ def _longest_state(msgs, field: str = 'period', within: float = DURATION) -> flo
 
 
 def _within_floors(seg) -> bool:
+    # (the encoder reads the peak to a count: 15 counts over 1000 is 1.5 %, which came out 6e-15 over)
     return (seg is not None and seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX
-            and seg['overshoot_pct'] <= PO_MAX and abs(seg['steady_state_error_rad']) <= ESS_MAX)
+            and seg['overshoot_pct'] <= PO_MAX + 1e-9 and abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12)
 
 
 def _frozen(res) -> str:
@@ -179,8 +180,8 @@ def test_hardware_path_reaches_the_setpoint_within_the_sim_floors(clean):
     assert seg is not None, _explain(res, first)
     assert seg['from'] == pytest.approx(0.0, abs=1e-9) and seg['to'] == pytest.approx(math.pi / 2)
     assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, _explain(res, first)
-    assert seg['overshoot_pct'] <= PO_MAX, _explain(res, first)
-    assert abs(seg['steady_state_error_rad']) <= ESS_MAX, _explain(res, first)
+    assert seg['overshoot_pct'] <= PO_MAX + 1e-9, _explain(res, first)      # (rounding, as above)
+    assert abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12, _explain(res, first)
 
 
 def test_hardware_path_loses_nothing_between_the_mcu_and_the_controller(clean):
