@@ -179,37 +179,15 @@ def test_a_disabled_controller_in_the_composed_process_holds_zero_volts(composed
     assert all(m.data == 0.0 for m in rec['u'].messages()[10:])
 
 
-#: s: a controller tick this long (4 periods) is the run held up: one process (sim and controller)
-#: ran 0.7 s of 2-27 ms ticks at rest beside a busy process, with no freeze of the machine; the
-#: loop ran away into a latched `limit` fault (README, "Tests")
-HICCUP = 0.010
-
-
-def _longest_tick(bag) -> float:
-    """The longest tick period (s) on /fjm/controller_state from the first /fjm/reference on."""
-    from fjm_controller.report import multiarray_labels, read_bag
-    try:
-        series, _ = read_bag(bag, ['/fjm/controller_state', '/fjm/reference'])
-    except Exception:       # no bag: nothing to tell
-        return 0.0
-    cs, ref = series['/fjm/controller_state'], series['/fjm/reference']
-    if not cs.msgs or not ref.t:
-        return 0.0
-    k = multiarray_labels(cs.msgs[0]).index('period')
-    return max((m.data[k] for t, m in zip(cs.t, cs.msgs) if t >= ref.t[0]), default=0.0)
-
-
 def test_runner_composed_meets_the_case_1_floors(tmp_path):
     from test_e2e_runner import ESS_MAX, PO_MAX, TS_MAX, _run_once
-    res, held = None, []
-    for _ in range(3):  # as the separate layout: run again only after the machine held the run up
+    res = None
+    for _ in range(3):  # as the separate layout: run again only after a freeze of the machine
         res = _run_once(tmp_path / f'run{_}', extra=['--composed'])
         longest = max((b - a for a, b in res['freezes']), default=0.0)
-        period = _longest_tick(res['out'] / 'bag')
-        held.append((res['rc'], round(longest, 3), round(period, 4)))
-        if res['rc'] == 0 or (longest < 0.02 and period < HICCUP):
+        if res['rc'] == 0 or longest < 0.02:
             break
-    assert res['rc'] == 0, f"{res['stdout']}\n(rc, longest freeze s, longest tick s) of each run: {held}"
+    assert res['rc'] == 0, res['stdout']
     assert 'fjm-composed' in res['stdout']
     run = json.loads((res['out'] / 'run.json').read_text())
     assert 'sim' not in run['processes'] and 'fjm-composed' in ' '.join(run['processes']['controller']['argv'])

@@ -256,11 +256,7 @@ def test_qemu_rig_announces_itself_and_sends_state_on_the_mcu_clock(qemu):
     assert hello and (hello[-1].link_cpr, hello[-1].motor_cpr, hello[-1].state_period_us) == (4000, 16896, 2500)
     assert len(st) >= 400
     dts = [(b.t_us - a.t_us) & 0xFFFFFFFF for a, b in zip(st, st[1:]) if (b.seq - a.seq) & 0xFFFF == 1]
-    # the median tick period: 2.5 ms, later only when QEMU is held up: its SysTick rearms from
-    # when it fired (375-384 Hz under load, fjm_bridge/README.md; a median of 2558 us beside one
-    # busy process), while t_us, from TIM2, stays right. Never early.
-    median = sorted(dts)[len(dts) // 2]
-    assert 2450 <= median <= 2700, median
+    assert sorted(dts)[len(dts) // 2] == pytest.approx(2500, abs=50)   # the median tick period
 
 
 @needs_qemu
