@@ -41,6 +41,16 @@ def test_stamps_that_cannot_be_sample_times_fall_back_to_the_wall_time_and_are_c
     assert clock.fallbacks == 1
 
 
+def test_a_sample_late_with_its_publisher_is_stepped_over_its_spacing():
+    """The sim stopped with the controller (one process held up 11 ms): the sample the next tick
+    finds is 2.5 ms after the last, whatever the wall says, and the observer must not run ahead."""
+    clock = SampleClock(T)
+    clock.anchor(20.0)
+    assert clock.step(0.0136, 20.0 + T, fresh=True) == pytest.approx(T)
+    assert clock.step(0.0025, 20.0 + 5 * T, fresh=True) == pytest.approx(4 * T)    # the backlog's newest
+    assert clock.fallbacks == 0
+
+
 def test_after_a_freeze_an_old_sample_does_not_make_the_step_short():
     """Frozen for 5 s, the controller first takes a sample queued 5 s ago (2.5 ms after its last):
     the step is the 5 s that passed, which the loop refuses as a stall (bad_dt), not 2.5 ms."""

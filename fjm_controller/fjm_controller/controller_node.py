@@ -378,9 +378,22 @@ class SynergeticNode(Node):
         self.samples += 1
         if self._rephase_wanted and self.params['phase_lock']:
             self._rephase()
-        if self._holding:
+        if self._holding and not self._behind(stamp):
             self._holding = False
             self._tick(triggered=True)
+
+    def _behind(self, stamp: float) -> bool:
+        """Whether the sample stamped ``stamp`` (s) is one of a backlog, with newer ones to follow at once.
+
+        A publisher that did not run for a while (the sim beside this node in one process,
+        ``fjm-composed``, stopped with it) publishes the samples due meanwhile in one burst. The held
+        tick run by the first of them (20 ms old) stepped the estimator over the wall time to angles
+        from 2.5 ms after its last ones, and its command acted from now, not from that sample: with
+        20 ms stops of every 35 the loop ran away. It waits for the newest of the burst. Stamps on
+        another clock than this machine's (more than 2 s off) are never taken for a backlog.
+        """
+        age = time.time() - stamp
+        return 2.0 * self.period < age < 2.0
 
     def _check_sample(self, now: int, stamp: float, y1: float, y3: float) -> None:
         """Follow the stream's continuity and motion; flag a sample no joint could have produced."""

@@ -11,6 +11,8 @@ from typing import NamedTuple, Optional, Sequence
 
 from fjm_description.config import LqrConfig, PidConfig, PlantConfig, SynergeticConfig
 from fjm_description.limits import JointLimits
+from fjm_sim.coasting import DriveOffEnvelope
+from fjm_sim.plant import DRIVE_OFF_DAMPING
 
 from .estimator import ExactState, KalmanObserver, make_estimator
 from .lqr import LqrController
@@ -60,20 +62,25 @@ class ControlLoop:
     estimator : overrides ``gains.estimator`` ('kalman' | 'levant' | 'difference' | 'exact')
     limits : joint limits (:func:`fjm_description.limits.load_limits`); None: none. References are
         clamped to the soft range (:attr:`reference_clamps` counts the ticks); measured angles
-        beyond it by more than ``limit_margin`` (rad), or estimated speeds over the velocity
-        limit, are a ``limit`` fault
+        beyond it by more than ``limit_margin`` (rad), estimated speeds over the velocity limit,
+        or an estimated state from which the coasting plant would pass it
+        (:class:`fjm_sim.coasting.DriveOffEnvelope`), are a ``limit`` fault
     limit_margin : rad
+    drive_off_damping : N*m*s/rad, the brake of the unpowered motor that the envelope assumes
+        (the sim's, :data:`fjm_sim.plant.DRIVE_OFF_DAMPING`)
     """
 
     def __init__(self, plant: PlantConfig, gains: SynergeticConfig, controller: str = 'synergetic',
                  pid: Optional[PidConfig] = None, estimator: Optional[str] = None,
                  lqr: Optional[LqrConfig] = None, limits: Optional[JointLimits] = None,
-                 limit_margin: float = 0.2):
+                 limit_margin: float = 0.2, drive_off_damping: float = DRIVE_OFF_DAMPING):
         self.limits = limits
         self.limit_margin = limit_margin
+        self.drive_off_damping = drive_off_damping
         self.reference_clamps = 0
         self.limit_violation = ''
         self.plant = plant
+        self.stopping = DriveOffEnvelope(plant, drive_off_damping)
         self.gains = gains
         self.pid_config = pid or PidConfig(control_period=gains.control_period)
         self.estimator_kind = estimator or gains.estimator
@@ -110,6 +117,7 @@ class ControlLoop:
         """New gains/options (and model); d_hat and the estimator state are kept."""
         if plant is not None:
             self.plant = plant
+            self.stopping = DriveOffEnvelope(plant, self.drive_off_damping)
         rebuild_estimator = (plant is not None or gains.estimator != self.gains.estimator
                              or gains.observer != self.gains.observer
                              or gains.control_period != self.gains.control_period)
@@ -265,7 +273,8 @@ class ControlLoop:
         if lim is not None:
             m = self.limit_margin
             link, motor = lim.link.violation(y1, x[1], m), lim.motor.violation(y3, x[3], m)
-            why = (f'link {link}' if link else '') or (f'motor {motor}' if motor else '')
+            why = (f'link {link}' if link else '') or (f'motor {motor}' if motor else '') \
+                or self.stopping.violation(x, lim.link.velocity, lim.motor.velocity)
             if why:          # which joint: the message says
                 self.limit_violation = why
                 return self._fault('limit', x)

@@ -15,12 +15,15 @@ So a step with a fresh sample integrates over ``stamp - t``, where ``t`` is the 
 observer is at; a step without one (the estimator predicts over a missing sample) over the wall
 time, and ``t`` moves on by it. Where the stamps cannot be trusted (the first step, a spacing
 under half a period or over ``max_dt``: a publisher's clock that jumped, or stamps that are not
-sample times), or where they part from the wall time by more than 4 periods, the wall time is
-used and counted. The stamps are there to take out a jitter of a millisecond or
-two, not to overrule the clock: after the controller was frozen for 5 s, the first sample it
-took was one from 5 s ago, 2.5 ms after the last it had used (DDS delivers what queued up in
-order); stepped over 2.5 ms, the loop drove on that old state and ran the link into its limit,
-where over the wall time it is a stall (``bad_dt``) and the fault policy restarts the loop.
+sample times), or where they part from the wall time by more than ``max_skew``, the wall time is
+used and counted. After the controller was frozen for 5 s, the first sample it took was one from
+5 s ago, 2.5 ms after the last it had used (DDS delivers what queued up in order); stepped over
+2.5 ms, the loop drove on that old state and ran the link into its limit, where over the wall
+time it is a stall (``bad_dt``) and the fault policy restarts the loop. A shorter gap is the
+stamps' to span: when the publisher stopped with the controller (one process held up, the sim
+beside the controller in ``fjm-composed``), the sample a tick finds after 13.6 ms really is 2.5 ms
+after the last, and stepped over the 13.6 ms the observer ran 58 mrad ahead of the link and u
+kicked by 13 V (this bound was 4 periods then; with 10 ms stops of every 35 the loop ran away).
 
 The reference must move on the same clock: sampled at the tick's own time, a tick 0.9 ms late
 reads the reference 0.9 ms further on while the state is 2.5 ms newer, and mid-move (6 rad/s)
@@ -48,6 +51,8 @@ class SampleClock:
     max_dt : longest spacing taken from the stamps, s (the loop refuses longer periods anyway)
     slew : share of the difference to the wall clock that :attr:`ref_time` takes up per step
     max_lag : s; :attr:`ref_time` further than this from the wall clock is put back on it
+    max_skew : s; a spacing further than this from the wall time is not taken (a sample that old
+        is a stall's, see above)
 
     Attributes
     ----------
@@ -56,7 +61,7 @@ class SampleClock:
     """
 
     def __init__(self, period: float, source: str = 'stamps', max_dt: float = 0.25,
-                 slew: float = 0.005, max_lag: float = 0.02):
+                 slew: float = 0.005, max_lag: float = 0.02, max_skew: float = 0.1):
         if source not in SOURCES:
             raise ValueError(f'dt_source = {source!r} is not one of {", ".join(SOURCES)}')
         self.period = period
@@ -64,6 +69,7 @@ class SampleClock:
         self.max_dt = max_dt
         self.slew = slew
         self.max_lag = max_lag
+        self.max_skew = max_skew
         self.fallbacks = 0          # steps with a fresh sample that took the wall time instead
         self.ref_time = math.nan
         self.ref_dt = 0.0
@@ -89,7 +95,7 @@ class SampleClock:
         if fresh:
             if self.source == 'stamps' and self._t is not None:
                 spacing = stamp - self._t
-                if 0.5 * self.period <= spacing <= self.max_dt and abs(spacing - wall_dt) <= 4.0 * self.period:
+                if 0.5 * self.period <= spacing <= self.max_dt and abs(spacing - wall_dt) <= self.max_skew:
                     dt = spacing
                 else:
                     self.fallbacks += 1

@@ -228,13 +228,15 @@ class Plant:
     end_stops : optional :class:`EndStops`
     drive_gates_disturbance : d acts only while the applied voltage is not 0 V
     drive_off_damping : N*m*s/rad on the motor side while the applied voltage is 0 V
+    overspeed : optional :class:`fjm_sim.coasting.OverspeedCutout`, the drive's over-speed
+        protection, asked before every sub-step whether the drive must be off (0 V)
     """
 
     def __init__(self, p: PlantConfig, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
                  disturbance: Optional[Callable[[float], float]] = None,
                  friction: Optional[Friction] = None, substeps: int = 10,
                  end_stops: Optional[EndStops] = None, drive_gates_disturbance: bool = True,
-                 drive_off_damping: float = DRIVE_OFF_DAMPING):
+                 drive_off_damping: float = DRIVE_OFF_DAMPING, overspeed: Optional[Any] = None):
         if drive_off_damping < 0:
             raise ValueError(f'drive_off_damping = {drive_off_damping} must be >= 0')
         if substeps < 1:
@@ -246,6 +248,7 @@ class Plant:
         self.end_stops = end_stops
         self.drive_gates_disturbance = drive_gates_disturbance
         self.drive_off_damping = drive_off_damping
+        self.overspeed = overspeed
         self.reset(x0)
 
     def reset(self, x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), t: float = 0.0) -> None:
@@ -284,9 +287,18 @@ class Plant:
         The clamp is the 12 V supply of the rig, not part of eq. (7); the paper's simulation
         has no limit. Integration: ``substeps`` RK4 steps of ``dt / substeps``.
         """
-        self._u = self.applied_voltage = clamp(float(u), self.p.u_max)
+        u = clamp(float(u), self.p.u_max)
         stops = self.end_stops
-        x = integrate(self._rhs, self.t, self.x, dt, self.substeps,
-                      stops.apply if stops is not None else None)
+        after = stops.apply if stops is not None else None
+        cutout = self.overspeed
+        if cutout is None:
+            self._u = self.applied_voltage = u
+            x = integrate(self._rhs, self.t, self.x, dt, self.substeps, after)
+        else:   # the drive's protection looks at the state before every sub-step
+            x, t, h = self.x, self.t, dt / self.substeps
+            for _ in range(self.substeps):
+                self._u = self.applied_voltage = 0.0 if cutout.blocks(x) else u
+                x = integrate(self._rhs, t, x, h, 1, after)
+                t += h
         self.x, self.t = x, self.t + dt
         return x

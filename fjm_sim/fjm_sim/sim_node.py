@@ -21,7 +21,11 @@ command for ``command_timeout`` -- the unpowered motor gets neither ``N u`` nor 
 (``drive_gates_disturbance``, :class:`fjm_sim.plant.Plant`), and the shorted motor brakes the motor
 side (``drive_off_damping``), so the link sways under gravity and the spring and cannot run away.
 Both joints have mechanical end stops at the URDF's ``lower``/``upper`` limits (``end_stops``,
-inelastic by default: :class:`fjm_sim.plant.EndStops`).
+inelastic by default: :class:`fjm_sim.plant.EndStops`). The drive's over-speed protection
+(``overspeed_cutout``, :class:`fjm_sim.coasting.OverspeedCutout`) turns it off, between the
+controller's ticks, once the plant coasting from its true state could pass the URDF's velocity
+limits, and on again below 80 % of them: a host that stalls with 12 V on the motor cannot take a
+joint over 30 rad/s (the controller's own check comes a tick late at best).
 
 Topics
 ------
@@ -53,7 +57,7 @@ publishes ``/fjm/sim/true_state`` (std_msgs/Float64MultiArray), if ``publish_tru
     ``x3`` (rad), ``x4`` (rad/s), ``u_applied`` (V, the voltage on the motor at that
     instant), ``d`` (N*m, the disturbance acting then: 0 while the drive is off).
 publishes ``/diagnostics`` at 1 Hz: commands received, NaN commands, command timeouts,
-    applied voltage, samples, missed samples, worst wake-up delay.
+    applied voltage, samples, missed samples, worst wake-up delay, end-stop impacts, over-speed trips.
 
 Parameters
 ----------
@@ -66,6 +70,7 @@ step | sinusoid) with ``disturbance.value`` (constant, N*m), ``.time``,
 the first ``/fjm/reference`` on, its time counted from there); ``friction.coulomb``
 (N*m), ``friction.viscous`` (N*m*s/rad) on the motor; ``initial_state`` [x1, x2,
 x3, x4]; ``drive_gates_disturbance``; ``drive_off_damping``; ``end_stops``, ``end_stops_restitution``;
+``overspeed_cutout``;
 ``wait_for_command``; ``publish_true_state``; ``velocity_window``; ``command_time`` (sent | received);
 ``realtime_priority`` (SCHED_FIFO, 0 = off); ``executor``. Changes at runtime are
 validated (a bad value is refused with the allowed range) and take effect at the
@@ -86,6 +91,7 @@ from fjm_description.ros_common import (PUBLISHER_QOS, RELIABLE_INPUT_QOS, TIMED
                                         attach_parameter_validation, declare_parameters, joint_state_msg,
                                         labelled_array, polled_subscription, run_node, take_messages,
                                         unknown_overrides)
+from fjm_sim.coasting import OverspeedCutout
 from fjm_sim.command_clock import COMMAND_TIMES, CommandTimeline
 from fjm_sim.disturbance import StartingAt, from_spec
 from fjm_sim.encoder import DifferenceVelocity, Encoder
@@ -141,6 +147,8 @@ SIM_PARAMETERS = {
     'drive_off_damping': ParamSpec(DRIVE_OFF_DAMPING, Range(0.0, 1e4), 'brake of the unpowered motor at 0 V '
                                    '(back-EMF of the shorted motor through the gear), N*m*s/rad at the output'),
     'end_stops': ParamSpec(True, None, 'mechanical end stops of both joints at the URDF limits (lower/upper)'),
+    'overspeed_cutout': ParamSpec(True, None, "the drive's over-speed protection: 0 V while the coasting plant "
+                                  'could pass the URDF velocity limits (fjm_sim.coasting.OverspeedCutout)'),
     'end_stops_restitution': ParamSpec(0.0, Range(0.0, 1.0), 'coefficient of restitution of an end-stop impact'),
     'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], None,
                                'initial [x1, x2, x3, x4], rad, rad/s, rad, rad/s', _state_check, read_only=True),
@@ -229,15 +237,20 @@ class SimNode(Node):
         fr = Friction(p['friction.coulomb'], p['friction.viscous']) \
             if p['friction.coulomb'] > 0 or p['friction.viscous'] > 0 else None
         stops = EndStops.from_limits(self._limits, p['end_stops_restitution']) if p['end_stops'] else None
+        cutout = OverspeedCutout.from_limits(cfg, self._limits, p['drive_off_damping']) \
+            if p['overspeed_cutout'] else None
         if getattr(self, 'plant', None) is None:
             self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'], end_stops=stops,
                                drive_gates_disturbance=p['drive_gates_disturbance'],
-                               drive_off_damping=p['drive_off_damping'])
+                               drive_off_damping=p['drive_off_damping'], overspeed=cutout)
         else:  # keep the state: a new model from the next tick on
             self.plant.p, self.plant.disturbance, self.plant.friction = cfg, dist, fr
             if stops is not None and self.plant.end_stops is not None:
                 stops.impacts = self.plant.end_stops.impacts
             self.plant.end_stops = stops
+            if cutout is not None and self.plant.overspeed is not None:
+                cutout.trips, cutout.tripped = self.plant.overspeed.trips, self.plant.overspeed.tripped
+            self.plant.overspeed = cutout
             self.plant.drive_gates_disturbance = p['drive_gates_disturbance']
             self.plant.drive_off_damping = p['drive_off_damping']
         self.link_enc = Encoder.from_config(cfg.link_encoder)
@@ -411,6 +424,9 @@ class SimNode(Node):
         elif self.actuator.timed_out:
             diag.level, diag.message = diag.WARN, (f'no /fjm/motor_voltage for {self.params["command_timeout"]:g} s; '
                                                    'applying 0 V')
+        elif self.plant.overspeed is not None and self.plant.overspeed.tripped:
+            diag.level, diag.message = diag.WARN, ('over-speed cut-out: 0 V until the coasting joints are back '
+                                                   'under the velocity limits')
         elif self.bad_commands:
             diag.level, diag.message = diag.WARN, 'running; NaN commands were applied as 0 V'
         else:
@@ -420,7 +436,8 @@ class SimNode(Node):
                            samples=self.ticks, missed_samples=self.missed, stalls=self.stalls, sim_time=self.plant.t,
                            max_wakeup_delay=self._max_late * 1e-9,
                            link_angle=self.plant.x[0], disturbance=self.plant.disturbance_applied(self.plant.t),
-                           end_stop_impacts=self.plant.end_stops.impacts if self.plant.end_stops else 0)
+                           end_stop_impacts=self.plant.end_stops.impacts if self.plant.end_stops else 0,
+                           overspeed_trips=self.plant.overspeed.trips if self.plant.overspeed else 0)
         self._max_late = 0
 
 
