@@ -243,6 +243,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 intra_process(_publisher(node, '/joint_states'), _subscription(ctl, '/joint_states'), _stamp_key)
             intra_process(_publisher(ctl, '/fjm/motor_voltage'), _subscription(node, '/fjm/motor_voltage'),
                           _float_key)
+            if not a.hardware:
+                # the voltages reach the sim in this thread: a late sim tick has none on the way, so
+                # it catches up at once. Deferred, the controller ticked on the 15-ms-old sample
+                # before the sim published the newer ones (measured with the process held up)
+                node.defer_catchup = False
         if 'log' in made:
             made['log'].attach()
         return node

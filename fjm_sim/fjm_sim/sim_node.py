@@ -198,6 +198,10 @@ class SimNode(Node):
 
         self.actuator = CommandTimeline(self.timeout_ns)   # the voltage on the motor over time
         self._deferred = False      # this late tick left the catch-up to the next one
+        #: leave a late tick's catch-up to the next tick, for the commands of the gap to come in
+        #: through DDS; fjm-composed, which hands the controller's voltages over in the one thread
+        #: that also stopped, turns it off
+        self.defer_catchup = True
         self.commands = 0
         self.bad_commands = 0
         self.ticks = 0
@@ -343,7 +347,7 @@ class SimNode(Node):
         now = time.monotonic_ns()
         period_ns = self._period_ns
         due = self._next_due
-        if now - due > 2 * period_ns and not self._deferred and self._started:
+        if now - due > 2 * period_ns and not self._deferred and self._started and self.defer_catchup:
             # woken late (this process did not run): the commands sent meanwhile may still be on
             # their way into the subscription (the DDS threads woke with this one); integrated now,
             # the gap would run on the old command. The next tick, a period on at most, catches up

@@ -5,9 +5,12 @@
  *
  * What QEMU 7.2 models and what it does not (measured, see fjm_bridge/README.md):
  *   - SysTick is exact at a fixed 168 MHz, but its interrupts merge when QEMU runs late (measured:
- *     1.2 % of the periods lost on a quiet host, 2/3 under load): it is the 400 Hz tick (a merged
- *     period is a tick left out, as a late tick on the chip) and, under -icount shift=0, the
- *     instruction counter (1 ns each) over short windows, not the clock;
+ *     1.2 % of the periods lost on a quiet host, 2/3 under load) and each period restarts from when
+ *     QEMU fired it, late: as the 400 Hz tick its periods stretched to 2558 us (median) beside one
+ *     busy process. So it only wakes the main loop, at 4 kHz, and the tick runs at the first wake-up
+ *     after it is due on TIM2's clock (below), 2500 us after the last due time (a period QEMU left
+ *     out entirely is a tick left out, as a late tick on the chip); under -icount shift=0 SysTick is
+ *     the instruction counter (1 ns each) over short windows, not the clock;
  *   - TIM2's counter is computed from QEMU's clock when read (its timer clock is 1 GHz, not the
  *     chip's, hence "its periodic interrupt runs at the wrong rate"): with PSC 999 it is the 1 MHz
  *     microsecond clock of t_us;
@@ -29,7 +32,8 @@
 
 #define CPU_HZ 168000000u
 #define STATE_PERIOD_US 2500u
-#define SYSTICK_RELOAD (CPU_HZ / 1000000u * STATE_PERIOD_US - 1u)
+#define WAKE_HZ 4000u /* SysTick: wake-ups of the main loop, 10 per tick */
+#define SYSTICK_RELOAD (CPU_HZ / WAKE_HZ - 1u)
 #define QEMU_TIMER_HZ 1000000000u /* QEMU's stm32f2xx timer clock (netduinoplus2) */
 #define PWM_STEPS 5000u /* TIM1 ARR + 1 at 20 kHz from 100 MHz, as on the F411 */
 #define SUPPLY_MV 12000u
@@ -53,7 +57,7 @@ static fjm_fw_t fw;
 static rig_plant_t plant;
 static fjm_extend16_t hall;
 static volatile uint32_t systick_periods;
-static volatile uint8_t tick_due;
+static uint32_t next_tick_us; /* when the next tick is due, TIM2's clock */
 static uint32_t last_tick_us;
 static float u_applied;      /* V at the motor, from the PWM duty */
 static int drive_enabled;
@@ -213,7 +217,18 @@ void USART2_IRQHandler(void);
 void SysTick_Handler(void)
 {
     systick_periods = systick_periods + 1u;
-    tick_due = 1u;
+}
+
+/* Whether the tick is due at ``now`` (us); moves the schedule on by a period, skipping the periods
+ * QEMU left out entirely, so the ticks keep the 2500 us grid however late each wake-up is. */
+static int tick_is_due(uint32_t now)
+{
+    int32_t late = (int32_t)(now - next_tick_us);
+    if (late < 0) {
+        return 0;
+    }
+    next_tick_us += STATE_PERIOD_US * ((uint32_t)late / STATE_PERIOD_US + 1u);
+    return 1;
 }
 
 void USART2_IRQHandler(void)
@@ -295,6 +310,7 @@ int main(void)
     hal.ctx = 0;
     plant_us = now_us();
     last_tick_us = plant_us;
+    next_tick_us = plant_us + STATE_PERIOD_US;
     fjm_fw_init(&fw, &cfg, &hal, now_us());
     dbg_str("EVENT boot");
     dbg_kv("boot_counter", cfg.boot_counter);
@@ -321,10 +337,9 @@ int main(void)
             }
             last_seq = fw.last_cmd_seq;
         }
-        if (tick_due) {
+        if (tick_is_due(now_us())) {
             uint32_t now = now_us();
             uint64_t dt;
-            tick_due = 0u;
             advance_plant(now);
             c0 = counts_now();
             p0 = plant_counts;
@@ -340,7 +355,7 @@ int main(void)
             }
         }
         fjm_irq_disable();
-        if (!tick_due && fw.rx_head == fw.rx_tail) {
+        if ((int32_t)(now_us() - next_tick_us) < 0 && fw.rx_head == fw.rx_tail) {
             fjm_wfi(); /* wakes on a pending interrupt even while masked */
         }
         fjm_irq_enable();
