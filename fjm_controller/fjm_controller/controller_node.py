@@ -184,6 +184,11 @@ def _extra_check(p) -> str:
     return ''
 
 
+def _max_skew(period: float) -> float:
+    """s: the longest gap the samples' stamps may span, one the actuator cannot have timed out in."""
+    return max(ControlLoop.ACTUATOR_TIMEOUT - 2.0 * period, 0.0)
+
+
 def _time_s(t) -> float:
     return t.sec + t.nanosec * _NS
 
@@ -206,7 +211,8 @@ class SynergeticNode(Node):
         self.loop = ControlLoop(plant_from_parameters(p), synergetic_from_parameters(p),
                                 controller=p['controller'], pid=pid_from_parameters(p), lqr=lqr_from_parameters(p))
         self.policy = FaultPolicy(p['fault_policy'], p['max_transients'], p['transient_window'])
-        self.sample_clock = SampleClock(p['control_period'], p['dt_source'], ControlLoop.MAX_DT)
+        self.sample_clock = SampleClock(p['control_period'], p['dt_source'], ControlLoop.MAX_DT,
+                                        max_skew=_max_skew(p['control_period']))
         self.motion = MotionFit(max(p['recovery_time'], 0.02))
         self._apply_limits()
         self._changed = False
@@ -343,6 +349,7 @@ class SynergeticNode(Node):
             self._apply_limits()
             self.sample_clock.source = p['dt_source']
             self.sample_clock.period = p['control_period']
+            self.sample_clock.max_skew = _max_skew(p['control_period'])
         except (ConfigError, ValueError) as exc:   # validated already; keep the old law
             self.get_logger().error(f'parameter change not applied: {exc}')
         if p['control_period'] != self.period or \

@@ -19,11 +19,14 @@ sample times), or where they part from the wall time by more than ``max_skew``, 
 used and counted. After the controller was frozen for 5 s, the first sample it took was one from
 5 s ago, 2.5 ms after the last it had used (DDS delivers what queued up in order); stepped over
 2.5 ms, the loop drove on that old state and ran the link into its limit, where over the wall
-time it is a stall (``bad_dt``) and the fault policy restarts the loop. A shorter gap is the
-stamps' to span: when the publisher stopped with the controller (one process held up, the sim
+time it is a stall (``bad_dt``) and the fault policy restarts the loop. A gap shorter than the
+actuator's timeout is the stamps' to span (the motor ran on the last command all through it, as the
+observer assumes): when the publisher stopped with the controller (one process held up, the sim
 beside the controller in ``fjm-composed``), the sample a tick finds after 13.6 ms really is 2.5 ms
 after the last, and stepped over the 13.6 ms the observer ran 58 mrad ahead of the link and u
-kicked by 13 V (this bound was 4 periods then; with 10 ms stops of every 35 the loop ran away).
+kicked by 13 V (this bound was 4 periods then). The controller node sets ``max_skew`` to the
+actuator's timeout less two periods (45 ms at 400 Hz); longer gaps take the wall time as before,
+where the loop's stall path knows the motor went to 0 V.
 
 The reference must move on the same clock: sampled at the tick's own time, a tick 0.9 ms late
 reads the reference 0.9 ms further on while the state is 2.5 ms newer, and mid-move (6 rad/s)
@@ -51,8 +54,7 @@ class SampleClock:
     max_dt : longest spacing taken from the stamps, s (the loop refuses longer periods anyway)
     slew : share of the difference to the wall clock that :attr:`ref_time` takes up per step
     max_lag : s; :attr:`ref_time` further than this from the wall clock is put back on it
-    max_skew : s; a spacing further than this from the wall time is not taken (a sample that old
-        is a stall's, see above)
+    max_skew : s; a spacing further than this from the wall time is not taken (see above)
 
     Attributes
     ----------
@@ -61,7 +63,7 @@ class SampleClock:
     """
 
     def __init__(self, period: float, source: str = 'stamps', max_dt: float = 0.25,
-                 slew: float = 0.005, max_lag: float = 0.02, max_skew: float = 0.1):
+                 slew: float = 0.005, max_lag: float = 0.02, max_skew: float = 0.045):
         if source not in SOURCES:
             raise ValueError(f'dt_source = {source!r} is not one of {", ".join(SOURCES)}')
         self.period = period
