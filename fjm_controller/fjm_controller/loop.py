@@ -116,8 +116,9 @@ class ControlLoop:
     def set_gains(self, gains: SynergeticConfig, plant: Optional[PlantConfig] = None) -> None:
         """New gains/options (and model); d_hat and the estimator state are kept."""
         if plant is not None:
+            if plant != self.plant:     # a gain change (any live tuning) keeps the envelope: 5-15 ms to build
+                self.stopping = DriveOffEnvelope(plant, self.drive_off_damping)
             self.plant = plant
-            self.stopping = DriveOffEnvelope(plant, self.drive_off_damping)
         rebuild_estimator = (plant is not None or gains.estimator != self.gains.estimator
                              or gains.observer != self.gains.observer
                              or gains.control_period != self.gains.control_period)

@@ -50,10 +50,13 @@ class DriveOffEnvelope:
                       [k / inertia_motor, 0.0, -damping / inertia_motor]])
         n = int(math.ceil(horizon / step)) + 1
         phi_step = expm(a * step)
-        phi = np.empty((n, 3, 3))
+        phi = np.empty((n, 3, 3))      # phi[i] = phi_step ** i, by doubling (a parameter change rebuilds it)
         phi[0] = np.eye(3)
-        for i in range(1, n):
-            phi[i] = phi_step @ phi[i - 1]
+        filled = 1
+        while filled < n:
+            count = min(filled, n - filled)
+            phi[filled:filled + count] = phi[:count] @ (phi[filled - 1] @ phi_step)
+            filled += count
         # the link and motor speeds at every instant, and their rates, as matrices on z0
         self._speeds = np.concatenate([phi[:, 1, :], phi[:, 2, :]])              # (2n, 3)
         self._rates = np.concatenate([(a @ phi)[:, 1, :], (a @ phi)[:, 2, :]])              # (2n, 3)

@@ -241,8 +241,14 @@ class SimNode(Node):
         fr = Friction(p['friction.coulomb'], p['friction.viscous']) \
             if p['friction.coulomb'] > 0 or p['friction.viscous'] > 0 else None
         stops = EndStops.from_limits(self._limits, p['end_stops_restitution']) if p['end_stops'] else None
-        cutout = OverspeedCutout.from_limits(cfg, self._limits, p['drive_off_damping']) \
-            if p['overspeed_cutout'] else None
+        cutout = None
+        if p['overspeed_cutout']:
+            current = getattr(getattr(self, 'plant', None), 'overspeed', None)
+            key = (cfg, p['drive_off_damping'])
+            # a change of anything else keeps it (5-15 ms to build, in the tick that applies the change)
+            cutout = current if current is not None and getattr(self, '_cutout_key', None) == key else \
+                OverspeedCutout.from_limits(cfg, self._limits, p['drive_off_damping'])
+            self._cutout_key = key
         if getattr(self, 'plant', None) is None:
             self.plant = Plant(cfg, disturbance=dist, friction=fr, substeps=p['substeps'], end_stops=stops,
                                drive_gates_disturbance=p['drive_gates_disturbance'],
@@ -252,7 +258,7 @@ class SimNode(Node):
             if stops is not None and self.plant.end_stops is not None:
                 stops.impacts = self.plant.end_stops.impacts
             self.plant.end_stops = stops
-            if cutout is not None and self.plant.overspeed is not None:
+            if cutout is not None and self.plant.overspeed not in (None, cutout):
                 cutout.trips, cutout.tripped = self.plant.overspeed.trips, self.plant.overspeed.tripped
             self.plant.overspeed = cutout
             self.plant.drive_gates_disturbance = p['drive_gates_disturbance']
