@@ -393,11 +393,11 @@ class SynergeticNode(Node):
         """Whether the sample stamped ``stamp`` (s) is one of a backlog, with newer ones to follow at once.
 
         A publisher that did not run for a while (the sim beside this node in one process,
-        ``fjm-composed``, stopped with it) publishes the samples due meanwhile in one burst. The held
-        tick run by the first of them (20 ms old) stepped the estimator over the wall time to angles
-        from 2.5 ms after its last ones, and its command acted from now, not from that sample: with
-        20 ms stops of every 35 the loop ran away. It waits for the newest of the burst. Stamps on
-        another clock than this machine's (more than 2 s off) are never taken for a backlog.
+        ``fjm-composed``, stopped with it) publishes the samples due meanwhile in one burst. A held
+        tick run by the first of them (20 ms old, seen with the process stopped 20 ms of every 35)
+        acts on that old state with a command that acts from now; it waits for the newest of the
+        burst instead. Stamps on another clock than this machine's (more than 2 s off) are never
+        taken for a backlog.
         """
         age = time.time() - stamp
         return 2.0 * self.period < age < 2.0

@@ -128,7 +128,8 @@ class OverspeedCutout:
     rearm : share of the limits below which the drive may drive again
     """
 
-    #: rad/s: the bound may grow by this much within a sub-step at 12 V (about 0.1 rad/s measured)
+    #: rad/s of headroom for what the state does within one sub-step (at 12 V and d = 50 N*m the
+    #: motor gains 0.1 rad/s in 0.25 ms)
     MARGIN = 1.0
 
     def __init__(self, envelope: DriveOffEnvelope, link_limit: float, motor_limit: float, rearm: float = 0.8):
