@@ -69,6 +69,8 @@ from fjm_bridge.link import Link, LinkConfig
 _POS = Range(0.0, 10.0, low_open=True)
 #: The reader thread wakes at least this often (s) to run the host watchdog and keepalive.
 POLL_PERIOD = 0.005
+#: On shutdown, the disable frames get this long (s) to leave the port: 92 us each at 921 600 baud.
+SHUTDOWN_DRAIN = 0.2
 
 
 def _port_check(value) -> str:
@@ -286,10 +288,7 @@ class BridgeNode(Node):
         with self._lock:
             if self._ser is not None:
                 self._write_locked(self.link.shutdown_frames())
-                try:
-                    self._ser.flush()
-                except (serial.SerialException, OSError):
-                    pass
+                self._drain_locked(SHUTDOWN_DRAIN)
         self._reader.join(timeout=1.0)
         if self._latency_log is not None:
             self._latency_log.close()
@@ -300,6 +299,18 @@ class BridgeNode(Node):
                 ser.close()
             except (serial.SerialException, OSError):
                 pass
+
+    def _drain_locked(self, timeout: float) -> None:
+        """Wait until the port has sent what was written, ``timeout`` s at most (caller holds the lock).
+
+        Not ``flush()``: its tcdrain waits without a bound for a device that stopped reading.
+        """
+        deadline = time.monotonic() + timeout
+        try:
+            while self._ser.out_waiting and time.monotonic() < deadline:
+                time.sleep(0.001)
+        except (serial.SerialException, OSError):
+            pass
 
     # -- diagnostics -----------------------------------------------------------------------
     def _fill_diagnostics(self, diag: Diagnostics) -> None:

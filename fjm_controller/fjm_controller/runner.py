@@ -332,15 +332,16 @@ class Child:
             return self.returncode
         except subprocess.TimeoutExpired:
             pass
+        waited = f'{timeout:g} s after SIGINT'
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            self.notes.append(f'no exit {timeout:g} s after SIGINT, sent {signal.Signals(sig).name}')
+            self.notes.append(f'no exit {waited}, sent {signal.Signals(sig).name}')
             self.killed = self.killed or sig == signal.SIGKILL
             self._signal(sig)
             try:
                 self.returncode = self.proc.wait(3.0)
                 return self.returncode
             except subprocess.TimeoutExpired:
-                continue
+                waited = '3 s after SIGTERM'
         self.returncode = self.proc.wait()
         return self.returncode
 

@@ -34,9 +34,13 @@ Units are SI (REP-103): rad, rad/s, V, N*m, s.
 
 from __future__ import annotations
 
+import faulthandler
 import math
 import os
 import signal
+import sys
+import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
@@ -520,24 +524,88 @@ def make_executor(kind: str = 'events', context=None):
     return rclpy.executors.SingleThreadedExecutor(context=context)
 
 
+#: s from SIGINT/SIGTERM to the exit at the latest: the node's last words (0 V, disable) and
+#: the DDS teardown must fit in it. Under fjm-run's 5 s before it escalates to SIGTERM.
+STOP_DEADLINE = 3.0
+
+
 class StopSignal:
     """SIGINT/SIGTERM handler that only records the signal, so the spin loop ends cleanly.
 
     Use with ``rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)``: the
-    context then stays valid after the signal, so a node can still publish its last word
-    (the controller's 0 V) before it is destroyed, and the process exits 0.
+    context then stays valid after the signal, so a node can still say its last words
+    (``last_words``: the controller's 0 V, the bridge's disable) before it is destroyed, and
+    the process exits 0.
+
+    The stop is bounded, to the process's exit, because a hung stop must not keep a node alive
+    until its runner kills it (a serial_bridge did so once in CI, through SIGINT and SIGTERM).
+    The signal also wakes a watch thread (through :func:`signal.set_wakeup_fd`, written by the C
+    handler, so it works while the main thread is stuck in a call). If the process is not gone
+    ``deadline`` s later, the watch thread says the last words itself, if the main thread has
+    not begun them, prints every thread's traceback and where the stop hung (``phase``) to
+    stderr, and exits: 0 if the last words are out, else 1. ``faulthandler`` backs it 1 s later
+    (exit 1), should the stuck thread hold the GIL. So this is for a process's main
+    (:func:`run_nodes`).
     """
 
-    def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)):
+    def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM), name: str = 'node',
+                 deadline: float = STOP_DEADLINE):
         self.signum: Optional[int] = None
+        self.name = name
+        self.phase = 'spinning'
+        #: ``() -> bool``, run once by :meth:`say_last_words`: True when every word is out.
+        self.last_words: Optional[Callable[[], bool]] = None
+        self._said = False
+        self._words_begun = False
+        self._words_lock = threading.Lock()
+        self._wake_r, wake_w = os.pipe()
+        os.set_blocking(wake_w, False)
+        signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
         for s in signals:
             signal.signal(s, self._handle)
+        threading.Thread(target=self._watch, args=(deadline,), name='stop-deadline', daemon=True).start()
 
     def _handle(self, signum, frame) -> None:
         self.signum = signum
 
     def __bool__(self) -> bool:
         return self.signum is not None
+
+    def say_last_words(self, timeout: float = -1) -> bool:
+        """Run ``last_words`` once, in whichever thread comes first; True once they are out.
+
+        ``timeout`` (s) bounds the wait for another thread that is saying them (-1: no bound).
+        """
+        if not self._words_lock.acquire(timeout=timeout):
+            return self._said
+        try:
+            if not self._words_begun:
+                self._words_begun = True
+                self._said = self.last_words() if self.last_words is not None else True
+            return self._said
+        finally:
+            self._words_lock.release()
+
+    def _watch(self, deadline: float) -> None:
+        try:
+            os.read(self._wake_r, 1)    # the first signal
+        except OSError:
+            return
+        faulthandler.dump_traceback_later(deadline + 1.0, exit=True)
+        time.sleep(deadline)
+        phase, begun = self.phase, self._words_begun
+        said = self.say_last_words(timeout=0.2)
+        status = 0 if said else 1
+        sys.stderr.write(f'{self.name}: not stopped {deadline:g} s after the signal (in {phase}); '
+                         + ('' if begun else 'said the last words from the watch thread; ')
+                         + f'exiting {status}. Every thread:\n')
+        sys.stderr.flush()
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        try:
+            sys.stdout.flush()      # os._exit skips it, and the log wants the node's last lines
+        except (OSError, ValueError):
+            pass
+        os._exit(status)
 
 
 def spin_until_stopped(executor, stop: StopSignal, poll: float = 0.1) -> None:
@@ -577,15 +645,28 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
     of the nodes is the process's SCHED_FIFO priority. Exit status as :func:`run_node`.
     """
     import gc
-    import sys
     from rclpy.signals import SignalHandlerOptions
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl refuses malformed --ros-args (e.g. a list mixing 0 and 0.1)
         print(f'{name}: {exc}', file=sys.stderr)
         return 2
-    stop = StopSignal()
+    stop = StopSignal(name=name)
     nodes: list[tuple[Any, Optional[Callable[[Any], None]]]] = []
+
+    def last_words() -> bool:
+        said = True
+        for node, on_stop in reversed(nodes):
+            if on_stop is not None:
+                stop.phase = f'{node.get_name()}: {getattr(on_stop, "__qualname__", "on stop")}'
+                try:
+                    on_stop(node)
+                except Exception as exc:  # the context may already be gone
+                    said = False
+                    print(f'{name}: on stop: {exc}', file=sys.stderr)
+        return said
+
+    stop.last_words = last_words
     try:
         for make_node, on_stop in makers:
             nodes.append((make_node(), on_stop))
@@ -608,13 +689,11 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
     except KeyboardInterrupt:
         return 0
     finally:
-        for node, on_stop in reversed(nodes):
-            if on_stop is not None:
-                try:
-                    on_stop(node)
-                except Exception as exc:  # the context may already be gone
-                    print(f'{name}: on stop: {exc}', file=sys.stderr)
+        stop.say_last_words()
+        for node, _ in reversed(nodes):
+            stop.phase = f'{node.get_name()}: destroy_node'
             node.destroy_node()
+        stop.phase = 'rclpy shutdown'
         rclpy.try_shutdown()
 
 
@@ -623,6 +702,6 @@ __all__ = [
     'PUBLISHER_QOS', 'LATEST_QOS', 'TIMED_INPUT_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
     'attach_parameter_validation', 'Diagnostics', 'polled_subscription', 'take_messages', 'make_executor',
-    'set_realtime_priority', 'StopSignal',
+    'set_realtime_priority', 'StopSignal', 'STOP_DEADLINE',
     'spin_until_stopped', 'run_node', 'run_nodes',
 ]
