@@ -180,14 +180,10 @@ def test_a_disabled_controller_in_the_composed_process_holds_zero_volts(composed
 
 
 def test_runner_composed_meets_the_case_1_floors(tmp_path):
-    from test_e2e_runner import ESS_MAX, PO_MAX, TS_MAX, _run_once
-    res = None
-    for _ in range(3):  # as the separate layout: run again only after a freeze of the machine
-        res = _run_once(tmp_path / f'run{_}', extra=['--composed'])
-        longest = max((b - a for a, b in res['freezes']), default=0.0)
-        if res['rc'] == 0 or longest < 0.02:
-            break
-    assert res['rc'] == 0, res['stdout']
+    from test_e2e_runner import ESS_MAX, PO_MAX, TS_MAX, judged_run
+    # as the separate layout: run again only while a failed run was hit by a freeze of the machine
+    res = judged_run(lambda i: tmp_path / f'run{i}', extra=['--composed'])
+    assert res['rc'] == 0, (res['attempts'], res['stdout'])
     assert 'fjm-composed' in res['stdout']
     run = json.loads((res['out'] / 'run.json').read_text())
     assert 'sim' not in run['processes'] and 'fjm-composed' in ' '.join(run['processes']['controller']['argv'])
@@ -195,6 +191,6 @@ def test_runner_composed_meets_the_case_1_floors(tmp_path):
     segs = metrics['segments']
     assert len(segs) == 2, segs
     for seg in segs:
-        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, seg
-        assert seg['overshoot_pct'] <= PO_MAX, seg
-        assert abs(seg['steady_state_error_rad']) <= ESS_MAX, seg
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, (seg, res['attempts'])
+        assert seg['overshoot_pct'] <= PO_MAX, (seg, res['attempts'])
+        assert abs(seg['steady_state_error_rad']) <= ESS_MAX, (seg, res['attempts'])

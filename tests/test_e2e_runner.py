@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -65,23 +66,54 @@ def _run_once(out: Path, extra=()) -> dict:
     return {'rc': proc.returncode, 'stdout': stdout, 'out': out, 'freezes': monitor.freezes}
 
 
-@pytest.fixture(scope='module')
-def run(tmp_path_factory):
-    """One runner run; run again (up to 3) only while a failed run was hit by a freeze of the machine.
+def _longest_freeze(res) -> float:
+    """The longest freeze of the whole machine during a run (s; FreezeMonitor, a SCHED_FIFO loop)."""
+    return max((b - a for a, b in res['freezes']), default=0.0)
 
-    This VM freezes on both cores for 2-100 ms about twice a second (FreezeMonitor, a SCHED_FIFO
-    loop). A freeze longer than the controller's limits makes it latch a fault, by design; such a
-    run says nothing about the stack. A run without a freeze over 20 ms must pass.
+
+def floors_missed(out: Path, segments: int = 2) -> str:
+    """Why the run in ``out`` missed case 1's floors ('' if it met them): every segment of metrics.json."""
+    try:
+        segs = json.loads((out / 'report' / 'metrics.json').read_text())['segments']
+    except (OSError, ValueError, KeyError) as exc:
+        return f'no metrics: {exc}'
+    if len(segs) != segments:
+        return f'{len(segs)} segments, not {segments}'
+    for seg in segs:
+        if seg['settling_time_s'] is None or seg['settling_time_s'] > TS_MAX:
+            return f'Ts {seg["settling_time_s"]} s > {TS_MAX} s in {seg["from"]:.3f} -> {seg["to"]:.3f}'
+        if seg['overshoot_pct'] > PO_MAX:
+            return f'P.O. {seg["overshoot_pct"]} % > {PO_MAX} % in {seg["from"]:.3f} -> {seg["to"]:.3f}'
+        if abs(seg['steady_state_error_rad']) > ESS_MAX:
+            return f'e_ss {seg["steady_state_error_rad"]} rad in {seg["from"]:.3f} -> {seg["to"]:.3f}'
+    return ''
+
+
+def judged_run(out_dir: Callable[[int], Path], extra=(), attempts: int = 3) -> dict:
+    """Run case 1; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine.
+
+    Failed: a non-zero exit or a missed floor (:func:`floors_missed`). This VM freezes on both cores
+    for 2-100 ms about twice a second, once 388 ms in CI (FreezeMonitor, a SCHED_FIFO loop). A
+    freeze longer than the controller's limits makes it output 0 V until samples flow again, by
+    design (README, fault section); no step meets the floors through that, and such a run says
+    nothing about the stack. A run without a freeze over 20 ms must pass, and so must the last.
+    ``res['attempts']`` lists (exit status, longest freeze s, missed floor) of each run.
     """
     tries = []
-    for i in range(3):
-        res = _run_once(tmp_path_factory.mktemp('e2e') / 'run')
+    for i in range(attempts):
+        res = _run_once(out_dir(i), extra)
+        res['missed'] = floors_missed(res['out']) if res['rc'] == 0 else f'exit {res["rc"]}'
         tries.append(res)
-        longest = max((b - a for a, b in res['freezes']), default=0.0)
-        if res['rc'] == 0 or longest < 0.02:
+        if not res['missed'] or _longest_freeze(res) < 0.02:
             break
-    res['attempts'] = [(r['rc'], round(max((b - a for a, b in r['freezes']), default=0.0), 3)) for r in tries]
+    res['attempts'] = [(r['rc'], round(_longest_freeze(r), 3), r['missed']) for r in tries]
     return res
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory):
+    """One runner run, judged as :func:`judged_run` says."""
+    return judged_run(lambda i: tmp_path_factory.mktemp('e2e') / 'run')
 
 
 @pytest.fixture(scope='module')
@@ -106,7 +138,7 @@ def _log_tails(run) -> str:
 
 
 def test_runner_exits_cleanly_and_says_where_things_are(run):
-    assert run['rc'] == 0, (f"attempts (rc, longest freeze s): {run['attempts']}\n" + run['stdout'] + '\n'
+    assert run['rc'] == 0, (f"attempts (rc, longest freeze s, missed floor): {run['attempts']}\n" + run['stdout'] + '\n'
                             + _log_tails(run))
     out = run['out']
     assert str(out / 'bag') in run['stdout']
@@ -125,9 +157,9 @@ def test_link_settles_within_the_floors(run):
     assert segs[0]['from'] == pytest.approx(0.0, abs=1e-6) and segs[0]['to'] == pytest.approx(math.pi / 2)
     assert segs[1]['to'] == pytest.approx(-math.pi / 2)
     for seg in segs:
-        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, seg
-        assert seg['overshoot_pct'] <= PO_MAX, seg
-        assert abs(seg['steady_state_error_rad']) <= ESS_MAX, seg
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, (seg, run['attempts'])
+        assert seg['overshoot_pct'] <= PO_MAX, (seg, run['attempts'])
+        assert abs(seg['steady_state_error_rad']) <= ESS_MAX, (seg, run['attempts'])
 
 
 def _window(bag):
