@@ -93,10 +93,11 @@ def judged_run(out_dir: Callable[[int], Path], extra=(), attempts: int = 3) -> d
     """Run case 1; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine.
 
     Failed: a non-zero exit or a missed floor (:func:`floors_missed`). This VM freezes on both cores
-    for 2-100 ms about twice a second, once 388 ms in CI (FreezeMonitor, a SCHED_FIFO loop). A
-    freeze longer than the controller's limits makes it output 0 V until samples flow again, by
-    design (README, fault section); no step meets the floors through that, and such a run says
-    nothing about the stack. A run without a freeze over 20 ms must pass, and so must the last.
+    for 2-100 ms about twice a second (FreezeMonitor, a SCHED_FIFO loop). A freeze longer than the
+    controller's limits makes it output 0 V until samples flow again, by design (README, fault
+    section): no step meets the floors through that (a quiet .ci/run saw a 388-ms stall of the
+    composed run's tick), and such a run says nothing about the stack. A run without a freeze over
+    20 ms must pass, and so must the last.
     ``res['attempts']`` lists (exit status, longest freeze s, missed floor) of each run.
     """
     tries = []

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 import pytest
@@ -96,6 +97,15 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     # when each true state held (host clock): sim time + the sim's stamp offset
     offset = _sim_clock_offset(js_items, true_items)
     states = [(m.data[0] + offset, m.data[i_u]) for _, _, m in true_items]
+    # the killed controller's last states can be lost on the way: a reliable writer that dies
+    # resends nothing (the likely reading of a run beside a busy process where 0 V came 195 ms
+    # after the last state seen). The sim shows each command from the first sample after it acted,
+    # so its last change of voltage, less a period, is an act time no later than the last command's
+    changes = [t for (_, v0), (t, v1) in zip(states, states[1:]) if v1 != v0 and v1 != 0.0]
+    if changes and changes[-1] - PERIOD > last_cmd:
+        print(f'\nthe last controller state seen was {(changes[-1] - PERIOD - last_cmd) * 1e3:.1f} ms before '
+              f'the sim last changed its voltage: timed from that change', file=sys.stderr)
+        last_cmd = changes[-1] - PERIOD
     after = [(t, v) for t, v in states if t > last_cmd]
     zero = [t for t, v in after if v == 0.0]
     assert zero, 'the sim kept a voltage after the controller died'

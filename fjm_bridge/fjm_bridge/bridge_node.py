@@ -69,7 +69,7 @@ from fjm_bridge.link import Link, LinkConfig
 _POS = Range(0.0, 10.0, low_open=True)
 #: The reader thread wakes at least this often (s) to run the host watchdog and keepalive.
 POLL_PERIOD = 0.005
-#: On shutdown, the disable frames get this long (s) to leave the port: 92 us each at 921 600 baud.
+#: On shutdown, the disable frames get this long (s) to leave the port (three, 30 bytes: 0.33 ms at 921 600 baud).
 SHUTDOWN_DRAIN = 0.2
 
 
