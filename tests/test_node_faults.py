@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import math
-import sys
 import time
 
 import pytest
@@ -97,23 +96,25 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     # when each true state held (host clock): sim time + the sim's stamp offset
     offset = _sim_clock_offset(js_items, true_items)
     states = [(m.data[0] + offset, m.data[i_u]) for _, _, m in true_items]
-    # the killed controller's last states can be lost on the way: a reliable writer that dies
-    # resends nothing (the likely reading of a run beside a busy process where 0 V came 195 ms
-    # after the last state seen). The sim shows each command from the first sample after it acted,
-    # so its last change of voltage, less a period, is an act time no later than the last command's
-    changes = [t for (_, v0), (t, v1) in zip(states, states[1:]) if v1 != v0 and v1 != 0.0]
-    if changes and changes[-1] - PERIOD > last_cmd:
-        print(f'\nthe last controller state seen was {(changes[-1] - PERIOD - last_cmd) * 1e3:.1f} ms before '
-              f'the sim last changed its voltage: timed from that change', file=sys.stderr)
-        last_cmd = changes[-1] - PERIOD
     after = [(t, v) for t, v in states if t > last_cmd]
     zero = [t for t, v in after if v == 0.0]
     assert zero, 'the sim kept a voltage after the controller died'
     assert all(v == 0.0 for t, v in after if t >= zero[0])
     assert any(v != 0.0 for t, v in after if t < zero[0]), 'the last command is held until the timeout'
     delay = zero[0] - last_cmd
-    # 0 V from the first sample after command receipt + timeout; receipt came after the tick
-    assert TIMEOUT <= delay <= TIMEOUT + PERIOD + 0.01, f'0 V {delay * 1e3:.1f} ms after the last command'
+    # 0 V from the first sample after command receipt + timeout; receipt came after the tick, and
+    # the last state seen is at the latest the last command's: never before the timeout
+    assert TIMEOUT <= delay, f'0 V {delay * 1e3:.1f} ms after the last command'
+    # but the killed controller's last states can be lost on the way: a reliable writer that dies
+    # resends nothing (the likely reading of a run beside a busy process where 0 V came 195 ms after
+    # the last state seen). The sim's last change of voltage comes no earlier than the last command,
+    # so that change less two periods is at most 5 ms before it: the later of the two times bounds
+    # how long the voltage held (a sample holding the previous command marks no change: only earlier)
+    changes = [t for (_, v0), (t, v1) in zip(states, states[1:]) if v1 != v0 and v1 != 0.0 and t < zero[0]]
+    last_seen = max(last_cmd, changes[-1] - 2 * PERIOD) if changes else last_cmd
+    held = zero[0] - last_seen
+    assert held <= TIMEOUT + PERIOD + 0.01, (f'0 V {held * 1e3:.1f} ms after the last command '
+                                             f'({delay * 1e3:.1f} ms after the last controller state seen)')
 
 
 def test_sim_clamps_commands_and_applies_zero_for_nan(procs):
