@@ -186,18 +186,23 @@ def test_commands_sent_while_the_sim_did_not_run_act_from_when_they_were_sent(pr
         probe.timer(PERIOD, send)
         procs.wait_for(lambda: len(true) > 40, 60, 'the sim to run')
         t_from = time.time()
-        try:
-            for _ in range(40):
-                sim.signal_group(signal.SIGSTOP)
-                time.sleep(0.012)
+        # this "controller" shares the test's process: beside busy processes its sends can lag, and a
+        # sample over 40 ms after a send is not judged (147 of 200 once): stop the sim longer then
+        for _ in range(3):
+            try:
+                for _ in range(40):
+                    sim.signal_group(signal.SIGSTOP)
+                    time.sleep(0.012)
+                    sim.signal_group(signal.SIGCONT)
+                    time.sleep(0.018)
+            finally:
                 sim.signal_group(signal.SIGCONT)
-                time.sleep(0.018)
-        finally:
-            sim.signal_group(signal.SIGCONT)
-        t_end = time.time()
-        assert probe.wait_for(lambda: true.last().data[0] + _sim_clock_offset(js.snapshot(), true.snapshot())
-                              > t_end, timeout=10)
-        share, judged = _applied_against_sent(js, true, [c for c in sent if c[0] <= t_end], t_from)
+            t_end = time.time()
+            assert probe.wait_for(lambda: true.last().data[0] + _sim_clock_offset(js.snapshot(), true.snapshot())
+                                  > t_end, timeout=10)
+            share, judged = _applied_against_sent(js, true, [c for c in sent if c[0] <= t_end], t_from)
+            if judged > 200:
+                break
         assert judged > 200, f'{judged} samples judged'
         if worst is not None:
             assert share < worst, f'{share:.1%} of {judged} samples got another voltage than the one sent last'
