@@ -250,7 +250,20 @@ def _start_controller(procs, probe, stale_timeout, **params):
     diag = probe.subscribe('/diagnostics', DiagnosticArray)
     procs.wait_for(lambda: len(u) > 50 and probe.count_subscribers('/fjm/reference') > 0, 60,
                    'the controller to answer the probe')
-    wait_until_driving(probe, state)
+    if params.get('fault_policy') == 'latch':
+        # the fake encoders share this process: beside a busy process they lagged past
+        # stale_timeout at start-up once (251 ms), which under this policy latches until
+        # ~/enable true, as a user of it would then send
+        for attempt in range(3):
+            try:
+                wait_until_driving(probe, state, timeout=20.0)
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
+                probe.call(SetBool, '/synergetic/enable', SetBool.Request(data=True))
+    else:
+        wait_until_driving(probe, state)
     # a setpoint away from the (frozen) measured angle: the law pushes a clearly non-zero voltage
     pt = JointTrajectoryPoint(positions=[0.3])
     probe.publish('/fjm/reference', JointTrajectory(joint_names=['link_joint'], points=[pt]))
