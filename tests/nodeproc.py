@@ -457,19 +457,29 @@ class Probe:
         time.sleep(seconds)
 
     # -- services and parameters ----------------------------------------------------------
-    def call(self, srv_type, name: str, request, timeout: float = 5.0):
-        """Call service ``name``; return the response, or raise TimeoutError."""
+    def call(self, srv_type, name: str, request, timeout: float = 5.0, attempts: int = 3):
+        """Call service ``name``; return the response, or raise TimeoutError.
+
+        A request unanswered for ``timeout`` s is sent again, up to ``attempts`` times in all, as
+        a user repeats ``ros2 param get``. Only for idempotent calls (parameters, enable, reset).
+        Why: the service is "available" once its request reader matches, and a response sent
+        before the server has matched this client's response reader is dropped. Beside two busy
+        processes one ``get_parameters`` went unanswered for 5 s right after the node came up.
+        """
         client = self._clients.get(name)
         if client is None:
             client = self._clients[name] = self.node.create_client(srv_type, name)
         if not client.wait_for_service(timeout_sec=timeout):
             raise TimeoutError(f'service {name} not available after {timeout} s')
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            raise TimeoutError(f'service {name}: no response after {timeout} s')
-        return future.result()
+        for attempt in range(1, attempts + 1):
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _f: done.set())
+            if done.wait(timeout):
+                return future.result()
+            client.remove_pending_request(future)
+            print(f'service {name}: no response after {timeout} s (attempt {attempt} of {attempts})', flush=True)
+        raise TimeoutError(f'service {name}: no response after {attempts} requests, {timeout} s each')
 
     def set_parameters(self, node_name: str, values: Mapping[str, Any], timeout: float = 5.0) -> list:
         """Set parameters of ``node_name`` one by one; return their ``SetParametersResult`` list."""

@@ -120,10 +120,14 @@ def test_joint_states_follow_the_contract_and_carry_the_encoder_angles(rig):
     items = rig.js.since(t0)
     rig.ctl.active = False
     msgs = [m for _, _, m in items]
-    assert abs(len(msgs) - 400) <= 20, f'{len(msgs)} /joint_states in 1 s'
     assert all(list(m.name) == ['link_joint', 'motor_joint'] for m in msgs)
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # 400 Hz, none lost: counted on the stamps (the MCU's sample times), not on the arrival in
+    # this process, which a busy machine bunches (443 arrived in one second beside two busy processes)
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert stamps[-1] - stamps[0] >= 0.5 and abs(rate - 400.0) <= 20.0, \
+        f'{len(msgs)} /joint_states over {stamps[-1] - stamps[0]:.3f} s of stamps: {rate:.1f} Hz'
     assert abs(stamps[-1] - time.time()) < 2.0
     sent = _positions_sent(rig.emu)
     pos = [(m.position[0], m.position[1]) for m in msgs]
