@@ -27,7 +27,7 @@ pytest.importorskip('rclpy')
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from fjm_bridge.testing import EmulatorProcess, FreezeMonitor  # noqa: E402
+from fjm_bridge.testing import STEAL_DISTURBS, EmulatorProcess, FreezeMonitor  # noqa: E402
 from nodeproc import run_to_end  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
@@ -69,6 +69,7 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
                     msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
     res['msgs'] = msgs
     res['freeze'] = monitor.longest()
+    res['steal'] = monitor.steal
     res['controller_period'] = _longest_state(msgs)
     return res
 
@@ -92,8 +93,14 @@ def _within_floors(seg) -> bool:
 
 
 def _frozen(res) -> str:
-    """Why the machine disturbed the run ('' if it did not): a freeze of the whole machine."""
-    return f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine" if res['freeze'] >= FREEZE else ''
+    """Why the machine disturbed the run ('' if it did not): a freeze of the whole machine, or a
+    hypervisor that took 5 % of the CPU time or more (``STEAL_DISTURBS``)."""
+    why = []
+    if res['freeze'] >= FREEZE:
+        why.append(f"a {res['freeze'] * 1e3:.0f} ms freeze of the whole machine")
+    if res.get('steal', 0.0) >= STEAL_DISTURBS:
+        why.append(f"{res['steal']:.1%} of the CPU time stolen by the hypervisor")
+    return '; '.join(why)
 
 
 HICCUP = 0.010          # s: a tick period or a sample age this long (4 periods) is the loop held up

@@ -25,7 +25,7 @@ pytest.importorskip('rclpy')
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from fjm_bridge.testing import FreezeMonitor  # noqa: E402
+from fjm_bridge.testing import STEAL_DISTURBS, FreezeMonitor  # noqa: E402
 from nodeproc import run_to_end  # noqa: E402
 from fjm_controller.recorder import CONTRACT_TOPICS  # noqa: E402
 
@@ -63,7 +63,7 @@ def _run_once(out: Path, extra=()) -> dict:
             _kill_left_over(out)
         if timed_out:
             pytest.fail(f'fjm-run did not finish in time:\n{stdout}')
-    return {'rc': proc.returncode, 'stdout': stdout, 'out': out, 'freezes': monitor.freezes}
+    return {'rc': proc.returncode, 'stdout': stdout, 'out': out, 'freezes': monitor.freezes, 'steal': monitor.steal}
 
 
 def _longest_freeze(res) -> float:
@@ -89,25 +89,41 @@ def floors_missed(out: Path, segments: int = 2) -> str:
     return ''
 
 
-def judged_run(out_dir: Callable[[int], Path], extra=(), attempts: int = 3) -> dict:
-    """Run case 1; run again (up to ``attempts``) only while a failed run was hit by a freeze of the machine.
+def _transients(out: Path) -> list:
+    """The transient faults the controller had during the run (``fjm-run``'s warnings in run.json)."""
+    try:
+        warnings = json.loads((out / 'run.json').read_text())['warnings']
+    except (OSError, ValueError, KeyError):
+        return []
+    return [w for w in warnings if w.startswith('transient fault')]
 
-    Failed: a non-zero exit or a missed floor (:func:`floors_missed`). This VM freezes on both cores
-    for 2-100 ms about twice a second (FreezeMonitor, a SCHED_FIFO loop). A freeze longer than the
+
+def judged_run(out_dir: Callable[[int], Path], extra=(), attempts: int = 3) -> dict:
+    """Run case 1; run again (up to ``attempts``) only while a failed run was disturbed by the machine.
+
+    Failed: a non-zero exit or a missed floor (:func:`floors_missed`). Disturbed: a freeze of the
+    whole machine over 20 ms, a transient fault of the controller during the run, or a hypervisor
+    that took ``STEAL_DISTURBS`` (5 %) of the CPU time or more. This VM freezes on both cores for
+    2-100 ms about twice a second (FreezeMonitor, a SCHED_FIFO loop); in spells the hypervisor takes
+    up to 40 % (steal), and a quiet run at 30-40 % steal had P.O. 5.3 % with no freeze over 20 ms.
+    A busy process beside the stack can hold up one of its processes alone, too. A stall longer than the
     controller's limits makes it output 0 V until samples flow again, by design (README, fault
-    section): no step meets the floors through that (a quiet .ci/run saw a 388-ms stall of the
-    composed run's tick), and such a run says nothing about the stack. A run without a freeze over
-    20 ms must pass, and so must the last.
-    ``res['attempts']`` lists (exit status, longest freeze s, missed floor) of each run.
+    section), and the controller says so: a transient fault. No step meets the floors through that
+    (a quiet .ci/run saw a 388-ms stall of the composed run's tick), and such a run says nothing
+    about the stack. A run with neither must pass, and so must the last.
+    ``res['attempts']`` lists (exit status, longest freeze s, transient faults, steal, missed floor) of each run.
     """
     tries = []
     for i in range(attempts):
         res = _run_once(out_dir(i), extra)
         res['missed'] = floors_missed(res['out']) if res['rc'] == 0 else f'exit {res["rc"]}'
+        res['transients'] = _transients(res['out'])
         tries.append(res)
-        if not res['missed'] or _longest_freeze(res) < 0.02:
+        if not res['missed'] or (_longest_freeze(res) < 0.02 and not res['transients']
+                                 and res['steal'] < STEAL_DISTURBS):
             break
-    res['attempts'] = [(r['rc'], round(_longest_freeze(r), 3), r['missed']) for r in tries]
+    res['attempts'] = [(r['rc'], round(_longest_freeze(r), 3), len(r['transients']), f"steal {r['steal']:.1%}",
+                        r['missed']) for r in tries]
     return res
 
 
@@ -139,8 +155,8 @@ def _log_tails(run) -> str:
 
 
 def test_runner_exits_cleanly_and_says_where_things_are(run):
-    assert run['rc'] == 0, (f"attempts (rc, longest freeze s, missed floor): {run['attempts']}\n" + run['stdout'] + '\n'
-                            + _log_tails(run))
+    assert run['rc'] == 0, (f"attempts (rc, longest freeze s, transient faults, steal, missed floor): "
+                            f"{run['attempts']}\n{run['stdout']}\n{_log_tails(run)}")
     out = run['out']
     assert str(out / 'bag') in run['stdout']
     assert str(out / 'report') in run['stdout']

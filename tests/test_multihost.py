@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip('rclpy')
-from fjm_bridge.testing import FreezeMonitor  # noqa: E402
+from fjm_bridge.testing import STEAL_DISTURBS, FreezeMonitor  # noqa: E402
 from nodeproc import run_to_end  # noqa: E402
 
 # Part of `make test` since it passed beside busy processes (6 of 6 on 2026-12-17: quiet, beside one
@@ -60,7 +60,8 @@ def _run(tmp: Path, args) -> dict:
         pytest.skip(stdout.strip().splitlines()[-1] if stdout.strip() else 'no network namespaces here')
     res = json.loads(js.read_text()) if js.is_file() else {}
     longest = max((b - a for a, b in monitor.freezes), default=0.0)
-    return {'rc': proc.returncode, 'stdout': stdout, 'res': res, 'left': left, 'longest_freeze': longest}
+    return {'rc': proc.returncode, 'stdout': stdout, 'res': res, 'left': left, 'longest_freeze': longest,
+            'steal': monitor.steal}
 
 
 HICCUP = 0.015      # s: a sample -> command latency this long (6 periods) is the loop held up
@@ -70,10 +71,14 @@ def _disturbed(run) -> str:
     """Why the machine, not the link or the stack, may have decided this run ('' if nothing did):
     a freeze of the whole machine over 20 ms, or the loop held up on its own hosts (a sample ->
     command latency of 15 ms or more; 2 ms at p99 on a quiet machine; 25 ms, 7 % of ticks held and
-    P.O. 0.56 % in the one run of CI that failed here)."""
+    P.O. 0.56 % in the one run of CI that failed here), or a hypervisor that took 5 % of the CPU
+    time or more (``STEAL_DISTURBS``; a quiet run in which all three attempts failed with 22-70 ms
+    latencies fell in a spell of 1-23 % steal)."""
     why = []
     if run['longest_freeze'] >= 0.02:
         why.append(f"a {run['longest_freeze'] * 1e3:.0f} ms freeze of the machine")
+    if run['steal'] >= STEAL_DISTURBS:
+        why.append(f"{run['steal']:.1%} of the CPU time stolen by the hypervisor")
     worst = (run['res'].get('latency') or {}).get('max')
     if worst is not None and worst >= HICCUP:
         why.append(f'a {worst * 1e3:.0f} ms sample -> command latency')

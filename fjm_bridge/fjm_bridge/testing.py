@@ -198,6 +198,22 @@ except (KeyboardInterrupt, BrokenPipeError):
 """
 
 
+# the share of CPU time stolen by the hypervisor (FreezeMonitor.steal) from which a run that missed
+# its floors is put down to the machine and run again. Measured here over 5-s windows: 0.3-0.5 %
+# idle, about 2 % beside two busy processes; 15-40 % in the spells in which whole runs failed
+STEAL_DISTURBS = 0.05
+
+
+def _cpu_times() -> list:
+    """The first eight fields of ``/proc/stat``'s ``cpu`` line (jiffies), or [] where there is none."""
+    try:
+        with open('/proc/stat') as f:
+            fields = f.readline().split()
+    except OSError:
+        return []
+    return [int(x) for x in fields[1:9]] if fields and fields[0] == 'cpu' and len(fields) >= 9 else []
+
+
 class FreezeMonitor:
     """Freezes of the whole machine, seen by a 2 kHz SCHED_FIFO 90 loop in a subprocess.
 
@@ -206,19 +222,31 @@ class FreezeMonitor:
 
     ``with FreezeMonitor() as fm: ...``, then ``fm.freezes`` is a list of ``(start, end)``
     CLOCK_REALTIME seconds.
+
+    The loop sees its own CPU only. ``fm.steal`` is the share of all CPUs' time that the
+    hypervisor took from this VM meanwhile (``/proc/stat``'s steal; 0.0 where it is not counted):
+    it also holds up one process of a loop at a time, which no freeze shows (see ``STEAL_DISTURBS``).
     """
 
     def __init__(self, threshold: float = 0.002):
         self.threshold = threshold
         self.freezes: list = []
+        self.steal = 0.0
         self.proc = None
+        self._cpu0 = None
 
     def __enter__(self) -> 'FreezeMonitor':
+        self._cpu0 = _cpu_times()
         self.proc = subprocess.Popen([sys.executable, '-c', _FREEZE_MONITOR, str(self.threshold)],
                                      stdout=subprocess.PIPE, text=True)
         return self
 
     def __exit__(self, *exc) -> None:
+        cpu1 = _cpu_times()
+        if self._cpu0 and cpu1:
+            d = [b - a for a, b in zip(self._cpu0, cpu1)]
+            # user nice system idle iowait irq softirq steal (guest time is inside user already)
+            self.steal = d[7] / sum(d[:8]) if sum(d[:8]) > 0 else 0.0
         self.proc.send_signal(signal.SIGINT)     # our own child, by PID
         try:
             out, _ = self.proc.communicate(timeout=5.0)
