@@ -161,11 +161,14 @@ def _ticks(rec, since):
 
 def _driving(samples, settle=0.6):
     """The ``(tau, state)`` samples of a driving controller, less those up to ``settle`` s after a
-    tick that was not: a transient fault (this process's plant starved for ``stale_timeout``)
-    recovers by itself, and the shaper then merges back onto the reference for 0.5 s, by design."""
+    tick that was not, or that came after a stall: a transient fault (this process's plant starved
+    for ``stale_timeout``) recovers by itself, and a tick more than the actuator's timeout after the
+    last one may find the link drifted off the reference (this process's plant, starved, time-warps
+    it); either way the shaper then merges back onto the reference for 0.5 s, by design. (Beside a
+    busy process, x_ref_dot read 0.2 rad/s - 1.03e-9 at 1.416 s, in the tail of such a merge.)"""
     out, t_off = [], -math.inf
     for tau, s in samples:
-        if s['fault'] != 0.0 or s['enabled'] != 1.0:
+        if s['fault'] != 0.0 or s['enabled'] != 1.0 or s['period'] > ControlLoop.ACTUATOR_TIMEOUT:
             t_off = tau
         elif tau - t_off > settle:
             out.append((tau, s))
