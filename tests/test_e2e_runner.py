@@ -110,7 +110,7 @@ def judged_run(out_dir: Callable[[int], Path], extra=(), attempts: int = 3) -> d
     controller's limits makes it output 0 V until samples flow again, by design (README, fault
     section), and the controller says so: a transient fault. No step meets the floors through that
     (a quiet .ci/run saw a 388-ms stall of the composed run's tick), and such a run says nothing
-    about the stack. A run with neither must pass, and so must the last.
+    about the stack. A run with none of these must pass, and so must the last.
     ``res['attempts']`` lists (exit status, longest freeze s, transient faults, steal, missed floor) of each run.
     """
     tries = []
