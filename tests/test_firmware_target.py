@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import re
 import shutil
 import subprocess
@@ -362,10 +361,6 @@ def _disturbed(res) -> str:
 
 
 @needs_qemu
-@pytest.mark.skipif(os.environ.get('FJM_QEMU_CASE1') != '1',
-                    reason='case 1 through QEMU met the floors in 9 of 9 runs, quiet and beside one busy process, '
-                           'but not beside two (P.O. 1.5 %, floor 0.5 %; fjm_bridge/README.md, "Case 1 through '
-                           'QEMU"): opt in with FJM_QEMU_CASE1=1 until it does, so that CI is not flaky')
 def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_path, built):
     pytest.importorskip('rclpy')
     sys.path.insert(0, str(Path(__file__).resolve().parent))

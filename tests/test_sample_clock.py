@@ -33,6 +33,25 @@ def test_a_missing_sample_is_predicted_over_the_wall_time_and_the_next_one_takes
     assert clock.step(0.0024, 5.0 + 2 * T, fresh=True) == pytest.approx(2 * T - 0.0026)
 
 
+def test_a_late_sample_the_observer_predicted_to_is_a_short_step_and_time_does_not_run_ahead():
+    """Two samples held up together: the tick holds, the next predicts over both periods, then the
+    late ones arrive. The observer is already at the newest one's time; the stamps add up to the
+    time the samples spanned, not to it plus the wall time of the step that took the late one."""
+    clock = SampleClock(T)
+    clock.anchor(3.0)
+    total = clock.step(2 * T, math.nan, fresh=False)        # predicted to 3.0 + 2T
+    total += (dt := clock.step(0.0004, 3.0 + 2 * T, fresh=True))
+    assert dt == pytest.approx(SampleClock.MIN_STEP * T)     # a correction, not 0.4 ms more
+    for k in range(3, 8):
+        total += clock.step(T, 3.0 + k * T, fresh=True)
+    assert total == pytest.approx(7 * T)
+    # an older one still (the observer predicted past it): a short step, and the lead is taken up
+    clock.anchor(4.0)
+    total = clock.step(2 * T, math.nan, fresh=False) + clock.step(0.0003, 4.0 + T, fresh=True)
+    total += clock.step(0.0022, 4.0 + 2 * T, fresh=True) + clock.step(T, 4.0 + 3 * T, fresh=True)
+    assert total == pytest.approx(3 * T) and clock.fallbacks == 0
+
+
 @pytest.mark.parametrize('spacing', [0.0, -0.01, 0.2 * T, 0.3, math.nan])
 def test_stamps_that_cannot_be_sample_times_fall_back_to_the_wall_time_and_are_counted(spacing):
     clock = SampleClock(T)
@@ -90,11 +109,29 @@ def test_the_reference_is_read_on_the_samples_clock_and_follows_the_wall_clock()
     assert max(abs(x) for x in lags) < 0.002 and clock.fallbacks == 0
 
 
-def _first_move(source: str, jitter: float, seed: int = 1):
-    """Case 1's first move (d = 50 N*m, encoders) with samples on a steady 400 Hz clock and the
-    controller's tick ``|N(0, jitter)|`` late after each (plus 0.5 ms): each command acts 0.3 ms
-    after its tick, as through DDS. Returns (P.O. %, total variation of u over 0.6 s, V)."""
-    rng = np.random.default_rng(seed)
+class _Actuated:
+    """A plant driven by commands that act from their own times (s), each held until the next."""
+
+    def __init__(self, plant: Plant):
+        self.plant, self.commands, self.u, self.t = plant, [], 0.0, 0.0
+
+    def send(self, t_effect: float, u: float) -> None:
+        self.commands.append((t_effect, u))
+
+    def run_to(self, t: float):
+        """Integrates to ``t``, s, applying each command that came into effect; returns the state."""
+        while self.commands and self.commands[0][0] <= t:
+            t_effect, u_next = self.commands.pop(0)
+            self.plant.step(self.u, t_effect - self.t)
+            self.t, self.u = t_effect, u_next
+        self.plant.step(self.u, t - self.t)
+        self.t = t
+        return self.plant.x
+
+
+def _case1_rig(source: str = 'stamps'):
+    """Case 1 at rest (d = 50 N*m, encoders) with the Kalman loop and a clock anchored at 0 s:
+    (plant, link encoder, motor encoder, loop, clock, reference)."""
     plant_cfg, gains, _, _ = _configs({}, 'test')
     plant = Plant(plant_cfg, [0.0, 0.0, 0.0, 0.0], disturbance=lambda t: 50.0)
     link, motor = Encoder.from_config(plant_cfg.link_encoder), Encoder.from_config(plant_cfg.motor_encoder)
@@ -102,18 +139,20 @@ def _first_move(source: str, jitter: float, seed: int = 1):
     loop.reset(0.0, 0.0)
     clock = SampleClock(T, source)
     clock.anchor(0.0)
-    traj = paper_case1()
-    commands, u_motor, t_plant, last_tick = [], 0.0, 0.0, None
+    return plant, link, motor, loop, clock, paper_case1()
+
+
+def _first_move(source: str, jitter: float, seed: int = 1):
+    """Case 1's first move (d = 50 N*m, encoders) with samples on a steady 400 Hz clock and the
+    controller's tick ``|N(0, jitter)|`` late after each (plus 0.5 ms): each command acts 0.3 ms
+    after its tick, as through DDS. Returns (P.O. %, total variation of u over 0.6 s, V)."""
+    rng = np.random.default_rng(seed)
+    plant, link, motor, loop, clock, traj = _case1_rig(source)
+    rig, last_tick = _Actuated(plant), None
     peak, us = -math.inf, []
     for k in range(1, int(0.6 / T)):
         s = k * T                               # the sample instant
-        while commands and commands[0][0] <= s:
-            t_eff, u_next = commands.pop(0)
-            plant.step(u_motor, t_eff - t_plant)
-            t_plant, u_motor = t_eff, u_next
-        plant.step(u_motor, s - t_plant)
-        t_plant = s
-        x = plant.x
+        x = rig.run_to(s)
         peak = max(peak, x[0])
         tick = s + 0.0005 + abs(rng.normal(0.0, jitter))
         wall = tick - last_tick if last_tick is not None else T
@@ -123,7 +162,7 @@ def _first_move(source: str, jitter: float, seed: int = 1):
                         ref_dt=clock.ref_dt)
         assert not out.fault
         us.append(out.u)
-        commands.append((tick + 0.0003, out.u))
+        rig.send(tick + 0.0003, out.u)
     return 100.0 * (peak - math.pi / 2) / (math.pi / 2), float(np.abs(np.diff(us)).sum())
 
 
@@ -135,3 +174,73 @@ def test_tick_jitter_does_not_reach_the_voltage_when_the_step_takes_the_samples_
     assert tv_c > 1.5 * tv_0, (tv_0, tv_c)            # what the wall time does: u kicks
     assert abs(tv_s - tv_0) < 0.05 * tv_0, (tv_0, tv_s)
     assert abs(po_s - po_0) < 0.05 and po_s <= 0.5, (po_0, po_s)
+
+
+def _held_up_move(share: float, seed: int) -> float:
+    """Case 1's move (as :func:`_first_move`) through a delivery path that holds ``share`` of the
+    samples up by 3-6 ms, the ones behind waiting too (FIFO, as DDS and a serial port), with the
+    controller node's tick: a tick without its sample waits up to 0.75 T for it and runs at its
+    arrival, else the next tick predicts (``fresh=False``) over the wall time. Returns P.O. %."""
+    rng = np.random.default_rng(seed)
+    plant, link, motor, loop, clock, traj = _case1_rig()
+    n = int(0.8 / T)
+    stamps = np.arange(n + 4) * T
+    arrival = stamps + 0.0003
+    held = rng.random(len(stamps)) < share
+    arrival[held] = stamps[held] + rng.uniform(0.003, 0.006, held.sum())
+    arrival[:5] = stamps[:5] + 0.0003
+    arrival = np.maximum.accumulate(arrival + np.arange(len(stamps)) * 1e-6)    # in order
+    rig, peak, measured = _Actuated(plant), -math.inf, {}
+
+    def sample(k):
+        nonlocal peak
+        if k not in measured:
+            assert stamps[k] >= rig.t
+            x = rig.run_to(stamps[k])
+            peak = max(peak, x[0])
+            measured[k] = (link.measure(x[0]), motor.measure(x[2]))
+        return measured[k]
+
+    used, last_step, y = 0, 0.0, (0.0, 0.0)
+
+    def step(t, k, fresh):
+        nonlocal used, last_step, y
+        for j in range(used + 1, int(np.searchsorted(stamps, t, side='right'))):
+            sample(j)                   # every sample instant the plant passes, arrived or not
+        if fresh:
+            y, used = sample(k), k
+        dt = clock.step(t - last_step, stamps[k], fresh, t)
+        last_step = t
+        out = loop.step(y[0], y[1], traj.sample(clock.ref_time), dt, fresh=fresh, ref_dt=clock.ref_dt)
+        assert not out.fault
+        rig.run_to(t)
+        rig.send(t + 0.0003, out.u)
+
+    def newest(t):
+        return int(np.searchsorted(arrival, t, side='right')) - 1
+
+    j = 1
+    while j < n:
+        tick = j * T + 0.0005
+        if newest(tick) > used:
+            step(tick, newest(tick), True)
+        elif arrival[used + 1] <= tick + 0.75 * T:
+            step(arrival[used + 1], newest(arrival[used + 1]), True)    # the held tick, on arrival
+        else:
+            j += 1
+            tick = j * T + 0.0005
+            step(tick, max(newest(tick), used), newest(tick) > used)     # predicted if still none
+        j += 1
+    return 100.0 * (peak - math.pi / 2) / (math.pi / 2)
+
+
+@pytest.mark.parametrize('share', [0.05, 0.1])
+def test_samples_held_up_in_bunches_do_not_raise_the_overshoot(share):
+    """Seen through QEMU beside a busy process: a run whose clock took 24 late samples as
+    untrusted stamps overshot 8 counts (fjm_controller/sample_clock.py). The independent reference
+    is the same move with every sample on time (0.37 %). Before the clock kept its time on the late
+    samples, these six seeds gave 0.37-2.67 % (5 % held up) and 0.38-5.03 % (10 %); since,
+    0.33-0.38 %."""
+    steady = _held_up_move(0.0, 0)
+    po = [_held_up_move(share, seed) for seed in range(6)]
+    assert max(po) <= 0.5 and max(abs(p - steady) for p in po) < 0.06, (steady, po)
