@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip('rclpy')
 pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always reaped
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nodeproc import Probe  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
@@ -39,6 +40,30 @@ def test_paper_cosine_is_streamed_with_its_derivatives(procs):
         assert p.positions[0] == pytest.approx(math.cos(t), abs=1e-6)
         assert p.velocities[0] == pytest.approx(-math.sin(t), abs=1e-6)
         assert p.accelerations[0] == pytest.approx(-math.cos(t), abs=1e-6)
+
+
+def _setpoint_values(diag) -> list[dict]:
+    return [{kv.key: kv.value for kv in st.values} for m in diag.messages() for st in m.status
+            if st.hardware_id == 'setpoint']
+
+
+def test_the_profile_starts_once_min_subscribers_have_matched_and_each_sees_its_beginning(procs):
+    """fjm-run asks for its controller, recorder and probe: a recorder that matched after the
+    first message lost the start of the move. Nothing goes out while one of two has matched, and
+    both then receive the profile from t = 0 (cos 0 = 1)."""
+    with Probe('sp_first') as first:
+        ref_first = first.subscribe('/fjm/reference', JointTrajectory)
+        diag = first.subscribe('/diagnostics', DiagnosticArray)
+        procs.start('setpoint', params={'profile': 'paper-cosine', 'rate': 100.0, 'min_subscribers': 2})
+        procs.wait_for(lambda: any(v.get('matched_subscribers') == '1' and v.get('min_subscribers') == '2'
+                                   for v in _setpoint_values(diag)), 60, 'the setpoint waiting, 1 of 2 matched')
+        assert len(ref_first) == 0, 'the profile started before its second subscriber matched'
+        with Probe('sp_second') as second:
+            ref_second = second.subscribe('/fjm/reference', JointTrajectory)
+            procs.wait_for(lambda: len(ref_first) > 0 and len(ref_second) > 0, 60, 'the first /fjm/reference')
+            a, b = ref_first.messages()[0], ref_second.messages()[0]
+    assert a.points[0].positions[0] == pytest.approx(1.0, abs=1e-4)
+    assert (_stamp(b), b.points[0].positions[0]) == (_stamp(a), a.points[0].positions[0])
 
 
 def test_a_yaml_list_of_points_is_sent_as_one_trajectory(procs, tmp_path):

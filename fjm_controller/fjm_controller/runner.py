@@ -538,8 +538,8 @@ class Runner:
         cmds['controller'] = find_executable(*EXECUTABLES['controller']) + ros_args(
             [files['plant'], files['synergetic'], files['pid'], *extra],
             {**s.parameters, 'controller': a.controller})
-        # the first message only once the controller and the recorder have surely discovered the
-        # new publisher (start_delay after the setpoint sees a subscriber), so both see the run
+        # the first message start_delay after the setpoint's start and once every subscription
+        # has matched its publisher (min_subscribers, set in _start_stack), so all see the run
         # from its first sample
         sp_params: dict[str, Any] = {'profile': s.profile, 'start_delay': a.start_delay}
         if s.profile_file:
@@ -675,7 +675,12 @@ class Runner:
                    lambda: all(probe.recorder_counts.get(t, 0) > 0 for t in loop_topics)
                    and bool(probe.recorder_counts), timeout)
         probe.watch('/fjm/reference', JointTrajectory)
-        self._start('setpoint', cmds['setpoint'], env)
+        # the profile starts once the controller, the recorder and this probe have all matched the
+        # setpoint's publisher: a recorder matched after the start lost the move's beginning (its
+        # bag began at 0.52 rad, 0.15 s in, through QEMU beside a busy process). Counted from what
+        # this run started, not from the graph, which may still list a killed process's reader.
+        n_sub = 2 + ('/fjm/reference' in self.recorded)
+        self._start('setpoint', cmds['setpoint'] + ['-p', f'min_subscribers:={n_sub}'], env)
         # the setpoint's start-up (imports) may starve the loop for a moment: the controller
         # recovers by itself while the plant still rests, before the first message
         self._wait('the first /fjm/reference message',

@@ -17,10 +17,11 @@ Modes (parameter ``mode``):
 ``stream``      one-point ``JointTrajectory`` messages at ``rate`` Hz: positions, velocities and
                 accelerations of the profile at the time of the message (t = 0 at the first
                 message, sent ``start_delay`` s after start, and with ``wait_for_subscriber``
-                once ``/fjm/reference`` has a subscriber). After a profile's end its last value
-                is held.
+                once ``min_subscribers`` subscriptions have matched the publisher, for
+                ``match_settle`` s). After a profile's end its last value is held.
 ``trajectory``  for a list of points: one multi-point ``JointTrajectory`` (time_from_start of
-                each point, header stamp = when it is sent), sent once a subscriber is there.
+                each point, header stamp = when it is sent), sent once ``min_subscribers``
+                subscriptions have matched the publisher.
 ``auto``        (default) trajectory for a list of points, stream otherwise.
 
 joint_names is ``[link_joint]``; angles in rad, times in s.
@@ -61,6 +62,11 @@ SETPOINT_PARAMETERS = {
                              read_only=True),
     'wait_for_subscriber': ParamSpec(True, None, 'start the profile (t = 0) only once /fjm/reference has a '
                                      'subscriber, so its beginning is not lost', read_only=True),
+    'min_subscribers': ParamSpec(1, Range(1, 64), 'with wait_for_subscriber: start only once this many '
+                                 'subscriptions have matched the publisher (e.g. controller and recorder)',
+                                 read_only=True),
+    'match_settle': ParamSpec(0.25, Range(0.0, 10.0), 'and once they have stayed matched this long, s (the '
+                              "readers' side of the match comes a little after the publisher's)", read_only=True),
     'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
 }
 
@@ -151,6 +157,7 @@ class SetpointNode(Node):
         attach_parameter_validation(self, SETPOINT_PARAMETERS, on_change=self._on_change)
         self.sent = 0
         self._t0 = None             # monotonic ns of the first message: t = 0 of the profile
+        self._matched_since = None  # monotonic ns since min_subscribers have been matched
         self._start_ns = time.monotonic_ns() + int(self.params['start_delay'] * 1e9)
         self._pub = self.create_publisher(JointTrajectory, '/fjm/reference', PUBLISHER_QOS)
         self._msg = JointTrajectory(joint_names=[LINK_JOINT])
@@ -172,7 +179,7 @@ class SetpointNode(Node):
         if now < self._start_ns:
             return
         if self.mode == 'trajectory':
-            if self.sent or self.count_subscribers('/fjm/reference') == 0:
+            if self.sent or not self._subscribers_ready(now):
                 return
             msg = trajectory_message(self.profile)
             msg.header.stamp = self.get_clock().now().to_msg()
@@ -182,7 +189,7 @@ class SetpointNode(Node):
             self._timer.cancel()
             return
         if self._t0 is None:
-            if self.params['wait_for_subscriber'] and self.count_subscribers('/fjm/reference') == 0:
+            if self.params['wait_for_subscriber'] and not self._subscribers_ready(now):
                 return
             self._t0 = now
             self._t0_ros = self.get_clock().now().nanoseconds
@@ -197,13 +204,33 @@ class SetpointNode(Node):
         self._pub.publish(self._msg)
         self.sent += 1
 
+    def _matched(self) -> int:
+        # subscriptions matched with this publisher, not the graph's count: a subscriber the graph
+        # shows but DDS has not matched yet would miss the profile's first messages
+        return self._pub.get_subscription_count()
+
+    def _subscribers_ready(self, now: int) -> bool:
+        """``min_subscribers`` matched for ``match_settle`` s up to ``now`` (monotonic ns).
+
+        The publisher counts a reader as matched before that reader has matched it back, and a
+        volatile reader drops what comes before: the second of two probes missed the first
+        message, 10 ms ahead of its own match (tests/test_node_setpoint.py).
+        """
+        if self._matched() < self.params['min_subscribers']:
+            self._matched_since = None
+            return False
+        if self._matched_since is None:
+            self._matched_since = now
+        return now - self._matched_since >= self.params['match_settle'] * 1e9
+
     def _fill_diagnostics(self, diag: Diagnostics) -> None:
         t = (time.monotonic_ns() - self._t0) * 1e-9 if self._t0 is not None else 0.0
         if self._t0 is None:
-            diag.level, diag.message = diag.OK, 'waiting for start_delay / a subscriber'
+            diag.level, diag.message = diag.OK, 'waiting for start_delay / subscribers'
         else:
             diag.level, diag.message = diag.OK, ('trajectory sent' if self.mode == 'trajectory' else 'streaming')
-        diag.values.update(profile=self.params['profile'], mode=self.mode, messages=self.sent, t=t)
+        diag.values.update(profile=self.params['profile'], mode=self.mode, messages=self.sent, t=t,
+                           matched_subscribers=self._matched(), min_subscribers=self.params['min_subscribers'])
 
 
 def main(args=None) -> int:
