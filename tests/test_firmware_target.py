@@ -379,6 +379,7 @@ def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_pat
                     ' | '.join(r['disturbed'] for r in runs) + '): the machine, not the firmware, decided it; ' +
                     e2e._explain(res, earlier)[:300])
     assert res['rc'] == 0, e2e._explain(res, earlier)
+    # the bag holds the whole move (once it began at 0.52 rad: the recorder matched the setpoint late)
+    assert seg['from'] == pytest.approx(0.0, abs=0.01) and seg['to'] == pytest.approx(math.pi / 2), seg
     assert _case1_floors(seg), res['disturbed'] + '; ' + e2e._explain(res, earlier)
-    assert seg['to'] == pytest.approx(math.pi / 2)
     assert int(res['emu']['cmd_seq_gaps']) == 0 and int(res['emu']['rx_frames']) > 0.8 * 400 * e2e.DURATION
