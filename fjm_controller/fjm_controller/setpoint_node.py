@@ -21,7 +21,8 @@ Modes (parameter ``mode``):
                 ``match_settle`` s). After a profile's end its last value is held.
 ``trajectory``  for a list of points: one multi-point ``JointTrajectory`` (time_from_start of
                 each point, header stamp = when it is sent), sent once ``min_subscribers``
-                subscriptions have matched the publisher.
+                subscriptions have matched the publisher, for ``match_settle`` s (whatever
+                ``wait_for_subscriber`` says).
 ``auto``        (default) trajectory for a list of points, stream otherwise.
 
 joint_names is ``[link_joint]``; angles in rad, times in s.
