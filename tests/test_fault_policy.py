@@ -169,11 +169,14 @@ def _loop(limits=True):
 
 def test_a_reference_beyond_the_soft_limits_is_clamped_and_counted():
     loop = _loop()
-    for _ in range(400):
+    ticks = 0
+    while ticks < 1 or loop.shaper.active:     # the whole merge (slowed near the limit: tests/test_stop_bounds.py)
         out = loop.step(0.0, 0.0, ReferenceSample(100.0), DT)
+        ticks += 1
+        assert ticks < 4000
     assert out.fault == ''
     assert loop.shaper.last.position == pytest.approx(5.9, abs=1e-6)   # merging to the limit, not to 100
-    assert loop.reference_clamps == 400
+    assert loop.reference_clamps == ticks
 
 
 @pytest.mark.parametrize('y1, y3', [(6.15, 6.15), (-6.2, -6.2), (0.0, 6.2)])

@@ -17,7 +17,7 @@ from fjm_sim.plant import DRIVE_OFF_DAMPING
 from .estimator import ExactState, KalmanObserver, make_estimator
 from .lqr import LqrController
 from .pid import PidController
-from .shaper import ReferenceShaper
+from .shaper import ReferenceShaper, StopBounds
 from .synergetic import SynergeticLaw
 from .trajectories import ReferenceSample
 
@@ -74,8 +74,7 @@ class ControlLoop:
                  pid: Optional[PidConfig] = None, estimator: Optional[str] = None,
                  lqr: Optional[LqrConfig] = None, limits: Optional[JointLimits] = None,
                  limit_margin: float = 0.2, drive_off_damping: float = DRIVE_OFF_DAMPING):
-        self.limits = limits
-        self.limit_margin = limit_margin
+        self._limits = limits
         self.drive_off_damping = drive_off_damping
         self.reference_clamps = 0
         self.limit_violation = ''
@@ -86,6 +85,7 @@ class ControlLoop:
         self.estimator_kind = estimator or gains.estimator
         self.estimator = make_estimator(self.estimator_kind, plant, gains.control_period, gains.observer)
         self.shaper = ReferenceShaper(gains.shaper, plant, disturbance=self._disturbance_estimate)
+        self.limit_margin = limit_margin        # (sets the shaper's stop bounds)
         self.law = SynergeticLaw(plant, gains)
         self.pid = PidController(plant, self.pid_config)
         self.lqr = LqrController(plant, lqr or LqrConfig(), gains.control_period)
@@ -101,6 +101,41 @@ class ControlLoop:
     MAX_DT = 0.25
     #: rad: after a stall, a link this far off the reference merges back through the shaper
     REJOIN_ERROR = 0.05
+
+    @property
+    def limits(self) -> Optional[JointLimits]:
+        """The joint limits in force (None: none)."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: Optional[JointLimits]) -> None:
+        self._limits = limits
+        self._set_stop_bounds()
+
+    @property
+    def limit_margin(self) -> float:
+        """rad: how far past the soft range a measured angle is a ``limit`` fault."""
+        return self._limit_margin
+
+    @limit_margin.setter
+    def limit_margin(self, margin: float) -> None:
+        self._limit_margin = margin
+        self._set_stop_bounds()
+
+    def _set_stop_bounds(self) -> None:
+        """Merges keep the link able to stop within half the margin past the soft range if the host stalls.
+
+        :class:`fjm_controller.shaper.StopBounds`: the actuator holds the last command for
+        :attr:`ACTUATOR_TIMEOUT`, then the plant coasts (:attr:`stopping`). Half the margin: the
+        other half is for the spring's deflection, gravity and the encoders.
+        """
+        lim = self.limits
+        if lim is None:
+            self.shaper.stop_bounds = None
+            return
+        half = 0.5 * self._limit_margin
+        self.shaper.stop_bounds = StopBounds(lim.link.soft_lower - half, lim.link.soft_upper + half,
+                                             self.ACTUATOR_TIMEOUT, self.stopping.travel_per_speed)
 
     # -- configuration, applied between ticks ---------------------------------------------
     def set_controller(self, name: str) -> None:
@@ -118,6 +153,7 @@ class ControlLoop:
         if plant is not None:
             if plant != self.plant:     # a gain change (any live tuning) keeps the envelope: 5-15 ms to build
                 self.stopping = DriveOffEnvelope(plant, self.drive_off_damping)
+                self._set_stop_bounds()
             self.plant = plant
         rebuild_estimator = (plant is not None or gains.estimator != self.gains.estimator
                              or gains.observer != self.gains.observer
@@ -261,8 +297,13 @@ class ControlLoop:
         elif dt > self.ACTUATOR_TIMEOUT and hasattr(self.estimator, 'predict'):
             # the loop stalled (a loaded machine): the actuator applied the last command until
             # its timeout, then 0 V; the estimate follows what the motor really got
-            self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
-            x = self.estimator.update(y1, y3, self._drive_off_input(), dt - self.ACTUATOR_TIMEOUT)
+            x = self.estimator.predict(self._u_prev, self.ACTUATOR_TIMEOUT)
+            off = dt - self.ACTUATOR_TIMEOUT
+            period = self.gains.control_period
+            while off > 1.5 * period:     # in periods: the brake goes with the speed
+                x = self.estimator.predict(self._drive_off_input(x[3]), period)
+                off -= period
+            x = self.estimator.update(y1, y3, self._drive_off_input(x[3]), off)
             self._stalled = True
         elif not fresh and hasattr(self.estimator, 'predict'):
             x = self.estimator.predict(self._u_prev, dt)
@@ -334,14 +375,18 @@ class ControlLoop:
         cmds.insert(0, (t0, u_at_start))            # still on at the next sample, if nothing came
         return x
 
-    def _drive_off_input(self) -> float:
-        """The voltage that tells the observer the drive is off, V.
+    def _drive_off_input(self, motor_speed: float) -> float:
+        """The voltage that tells the observer the drive is off, V, at ``motor_speed`` rad/s.
 
-        An unpowered motor gives neither ``N u`` nor the input disturbance d
-        (:class:`fjm_sim.plant.Plant`); the observer's model (eq. (7), motor line with J) adds
-        its estimate of d to ``N u``, so ``u = -d_obs / N`` makes their sum zero.
+        An unpowered motor gives neither ``N u`` nor the input disturbance d, and its shorted
+        winding brakes it with ``drive_off_damping`` (:class:`fjm_sim.plant.Plant`); the
+        observer's model (eq. (7), motor line with J) adds its estimate of d to ``N u``, so
+        ``u = -(d_obs + b x4) / N`` leaves the brake alone. Without the brake the estimate ran
+        on at the speed of the stall (measured: the motor 0.34 rad ahead after a 200 ms stall at
+        5.5 rad/s, then 12 V into the end stop).
         """
-        return -getattr(self.estimator, 'disturbance', 0.0) / self.plant.N
+        d_obs = getattr(self.estimator, 'disturbance', 0.0)
+        return -(d_obs + self.drive_off_damping * motor_speed) / self.plant.N
 
     def _rejoin(self, x: tuple) -> None:
         """After a stall, merge back from the link's state if it drifted far off the reference.

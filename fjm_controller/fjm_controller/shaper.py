@@ -61,6 +61,32 @@ class PlanInfo(NamedTuple):
     feasible: bool          # within +-(u_max - voltage_margin) and the kinematic limits
 
 
+class StopBounds(NamedTuple):
+    """Where a planned merge must leave the link able to stop if the host stalls (rad, s).
+
+    A host that stalls mid-move leaves the motor on its last command for ``hold`` s (the
+    actuator's timeout: the sim's ``command_timeout``, the MCU's watchdog), then the drive is off
+    and the joints coast ``coast`` s per rad/s of speed
+    (:attr:`fjm_sim.coasting.DriveOffEnvelope.travel_per_speed`). From a reference sample
+    ``(p, v, a)`` the link then stops near :meth:`stop_point`; a merge keeps that within
+    ``[lower, upper]``. Not in the paper: its loop never stalls.
+    """
+
+    lower: float
+    upper: float
+    hold: float
+    coast: float
+
+    def stop_point(self, p, v, a):
+        """rad: ``p`` carried by the held command (acceleration ``a``) for ``hold``, then coasting.
+
+        ``p + v (hold + coast) + a (hold^2 / 2 + hold coast)``: the speed at the end of the hold
+        is ``v + a hold``, and the coast goes on from there.
+        """
+        h, c = self.hold, self.coast
+        return p + v * (h + c) + a * (0.5 * h * h + h * c)
+
+
 class ReferenceShaper:
     """Make a raw link-angle reference continuous up to the snap, within velocity/acceleration limits.
 
@@ -90,6 +116,10 @@ class ReferenceShaper:
         #: JointTrajectories stretched by :meth:`fit_trajectory`, and the factor of the last one
         self.stretched_trajectories = 0
         self.last_stretch = 1.0
+        #: where a merge must leave the link able to stop (:class:`StopBounds`); None: anywhere
+        self.stop_bounds: Optional[StopBounds] = None
+        #: merges lengthened so that a stall could not take the link past :attr:`stop_bounds`
+        self.slowed_for_stops = 0
         self.reset(0.0)
 
     def reset(self, position: float) -> None:
@@ -137,9 +167,14 @@ class ReferenceShaper:
                 c0 = None
         if c0 is not None:
             if self.mode == 'min-time':
-                self._plan = self._plan_min_time(c0, raw)
+                plan = self._plan_min_time(c0, raw)
+                omega = elastic_mode(self.plant)
+                self._plan = self._within_stop_bounds(plan, raw, lambda d: merge_polynomial(c0, d, omega))
+                if self._plan is not plan:
+                    self.last_plan = self.last_plan._replace(duration=self._plan.duration)
             else:
-                self._plan = self._plan_within_limits(c0)
+                plan = self._plan_within_limits(c0)
+                self._plan = self._within_stop_bounds(plan, raw, lambda d: nonic(c0, (0.0,), d))
                 self.last_plan = PlanInfo(self._plan.duration, math.nan, True)
             self._plan_t0 = t
             c = c0
@@ -179,6 +214,49 @@ class ReferenceShaper:
                 break
             duration *= min(2.0, max(1.1, v_peak / v_lim, math.sqrt(a_peak / a_lim)))
         return best
+
+    def _within_stop_bounds(self, plan: Polynomial, raw: ReferenceSample,
+                            make: Callable[[float], Polynomial]) -> Polynomial:
+        """``plan``, or the same merge made longer (``make(duration)``) until it keeps :attr:`stop_bounds`.
+
+        Why: the fastest merge to the soft limit passes it at 20 rad/s, and a host that stalls
+        for 50 ms in its last 200 ms leaves the link 0.2-0.4 rad past it, a latched ``limit``
+        fault or the end stop (measured, tests/test_shaper_estimator_loop.py). A slower merge
+        is one the link can stop from whenever the host stalls. The duration grows (x1.25)
+        until the stop points of 129 points of the merge are in the bounds, then bisects to
+        within 2 %; a merge that starts where no duration helps (moving towards the limit, or
+        beyond it) keeps the duration with the least excess.
+        """
+        bounds = self.stop_bounds
+        if bounds is None:
+            return plan
+        excess = _stop_excess(plan, raw, bounds)
+        if excess <= 0.0:
+            return plan
+        best, best_excess = plan, excess
+        lo = hi = plan.duration
+        fit = None
+        for _ in range(20):
+            hi *= 1.25
+            trial = make(hi)
+            e = _stop_excess(trial, raw, bounds)
+            if e <= 0.0:
+                fit = trial
+                break
+            if e > 0.98 * best_excess:
+                break                        # longer no longer helps
+            best, best_excess, lo = trial, e, hi
+        self.slowed_for_stops += 1
+        if fit is None:
+            return best
+        while hi - lo > 0.02 * hi:
+            mid = 0.5 * (lo + hi)
+            trial = make(mid)
+            if _stop_excess(trial, raw, bounds) <= 0.0:
+                fit, hi = trial, mid
+            else:
+                lo = mid
+        return fit
 
     # -- min-time planner -----------------------------------------------------------------
     @property
@@ -226,6 +304,20 @@ class ReferenceShaper:
             self._plan = None
             return (0.0, 0.0, 0.0, 0.0, 0.0)
         return plan.sample(tau)
+
+
+def _stop_excess(plan: Polynomial, raw: ReferenceSample, bounds: StopBounds) -> float:
+    """rad: how far the stop points of ``raw`` (carried forward) + ``plan`` pass ``bounds`` (0: not at all).
+
+    Checked on 129 points of the merge and at its end (:meth:`StopBounds.stop_point`).
+    """
+    tau = np.linspace(0.0, plan.duration, 129)
+    p0, v0, a0, j0, _ = raw
+    p = plan.derivative_on(tau, 0) + p0 + tau * (v0 + tau * (a0 / 2 + tau * j0 / 6))
+    v = plan.derivative_on(tau, 1) + v0 + tau * (a0 + tau * j0 / 2)
+    a = plan.derivative_on(tau, 2) + a0 + tau * j0
+    stop = bounds.stop_point(p, v, a)
+    return float(max(stop.max() - bounds.upper, bounds.lower - stop.min(), 0.0))
 
 
 def _taylor(s: ReferenceSample, h: float) -> ReferenceSample:

@@ -86,6 +86,10 @@ class Polynomial:
             out.append(acc)
         return ReferenceSample(*out)
 
+    def derivative_on(self, tau, order: int = 0):
+        """The ``order``-th derivative (0-4) on an array ``tau`` of times inside ``[0, duration]`` (s)."""
+        return np.polyval(self._d[order], tau)
+
     def _value(self, tau: float) -> float:
         acc = 0.0
         for ci in self._d[0]:

@@ -61,6 +61,12 @@ class DriveOffEnvelope:
         self._speeds = np.concatenate([phi[:, 1, :], phi[:, 2, :]])              # (2n, 3)
         self._rates = np.concatenate([(a @ phi)[:, 1, :], (a @ phi)[:, 2, :]])              # (2n, 3)
         self._n = n
+        #: s: the most either joint travels, per rad/s of a common speed of both (q = 0), once the
+        #: drive is off (the position analogue of :meth:`peak_speeds`, gravity left out: its
+        #: m g l moves the link by about m g l / k, 0.04 rad here)
+        moving = np.array([0.0, 1.0, 1.0])
+        self.travel_per_speed = float(max(np.cumsum(phi[:, 1, :] @ moving).max(),
+                                          np.cumsum(phi[:, 2, :] @ moving).max()) * step)
         # gravity: a torque of at most m g l on the link, of any shape in time, moves a speed at
         # time t by at most m g l times the integral over [0, t] of |the response to a unit
         # impulse on the link| (input e2 / I)
