@@ -52,6 +52,37 @@ def tick_stats(repeat: int, configs) -> None:
               f'{us.max():8.1f}   {min(walls):.2f}')
 
 
+def plan_tick_stats(repeat: int) -> None:
+    """µs of the tick that plans a merge for a new setpoint from rest, per shaper mode.
+
+    To 1.57 rad (the paper's step, far from the limits) and to 10 rad (clamped to the soft
+    limit, 5.9 rad: the merge is lengthened for the stop bounds, fjm_controller.shaper.StopBounds).
+    """
+    import dataclasses
+
+    from fjm_controller.loop import ControlLoop
+    from fjm_controller.trajectories import ReferenceSample
+    from fjm_description.config import PlantConfig, SynergeticConfig
+    from fjm_description.limits import load_limits
+
+    print(f'the tick that plans a merge from rest at 0.5 rad x {20 * repeat}, µs:')
+    limits, plant = load_limits(), PlantConfig()
+    for mode in ('fixed', 'min-time'):
+        base = SynergeticConfig()
+        gains = dataclasses.replace(base, shaper=dataclasses.replace(base.shaper, mode=mode))
+        for target in (1.57, 10.0):
+            us = []
+            for _ in range(20 * repeat):
+                loop = ControlLoop(plant, gains, limits=limits)
+                loop.reset(0.5, 0.5)
+                loop.step(0.5, 0.5, ReferenceSample(0.5), gains.control_period)
+                t0 = time.perf_counter()
+                loop.step(0.5, 0.5, ReferenceSample(target), gains.control_period)
+                us.append((time.perf_counter() - t0) * 1e6)
+            print(f'  {mode:8s} to {target:5.2f} rad: p50 {np.percentile(us, 50):7.0f}  max {max(us):7.0f}   '
+                  f'(merge {loop.shaper.last_plan.duration:.3f} s)')
+
+
 def cli_wall(repeat: int) -> None:
     exe = Path(sys.executable).with_name('fjm-experiment')
     cmd = [str(exe)] if exe.exists() else [shutil.which('fjm-experiment') or 'fjm-experiment']
@@ -78,6 +109,7 @@ def main() -> int:
     repeat = 1 if args.quick else max(1, args.repeat)
     print(f'python {sys.version.split()[0]}, numpy {np.__version__}, {os.cpu_count()} CPUs')
     tick_stats(repeat, CONFIGS[:1] if args.quick else CONFIGS)
+    plan_tick_stats(repeat)
     cli_wall(repeat)
     return 0
 

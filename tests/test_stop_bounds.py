@@ -77,7 +77,7 @@ def test_the_move_to_the_soft_limit_is_slowed_only_as_much_as_a_stall_needs(move
     highest, fault, final, _ = _move()
     assert fault == '' and final == pytest.approx(SOFT, abs=2e-3) and highest < SOFT + 0.02
     # the fastest merge (20 rad/s, 120 rad/s^2) takes 0.66 s; 0.5 -> 5.9 with a stall's stop
-    # point (50 ms held, 0.17 s of coasting per rad/s) within 0.1 rad of the limit needs ~2.2 s
+    # point (50 ms held, 0.17 s of coasting per rad/s) within 0.1 rad of the limit takes 1.95 s
     assert 1.5 < move_duration < 3.0
 
 

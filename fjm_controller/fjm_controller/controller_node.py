@@ -785,7 +785,8 @@ class SynergeticNode(Node):
             saturated_ticks=self.saturated_ticks, u=self._last_u, d_hat=self.loop.d_hat,
             shaper_mode=self.loop.shaper.mode,
             trajectories_stretched=self.loop.shaper.stretched_trajectories,
-            last_stretch_factor=self.loop.shaper.last_stretch)
+            last_stretch_factor=self.loop.shaper.last_stretch,
+            merges_slowed_for_stops=self.loop.shaper.slowed_for_stops)
         self._period_max = 0.0
 
 

@@ -170,7 +170,7 @@ class ReferenceShaper:
                 plan = self._plan_min_time(c0, raw)
                 omega = elastic_mode(self.plant)
                 self._plan = self._within_stop_bounds(plan, raw, lambda d: merge_polynomial(c0, d, omega))
-                if self._plan is not plan:
+                if self._plan is not plan:     # (the peak voltage stays the shorter plan's: a bound)
                     self.last_plan = self.last_plan._replace(duration=self._plan.duration)
             else:
                 plan = self._plan_within_limits(c0)
@@ -219,40 +219,64 @@ class ReferenceShaper:
                             make: Callable[[float], Polynomial]) -> Polynomial:
         """``plan``, or the same merge made longer (``make(duration)``) until it keeps :attr:`stop_bounds`.
 
-        Why: the fastest merge to the soft limit passes it at 20 rad/s, and a host that stalls
-        for 50 ms in its last 200 ms leaves the link 0.2-0.4 rad past it, a latched ``limit``
-        fault or the end stop (measured, tests/test_shaper_estimator_loop.py). A slower merge
-        is one the link can stop from whenever the host stalls. The duration grows (x1.25)
-        until the stop points of 129 points of the merge are in the bounds, then bisects to
-        within 2 %; a merge that starts where no duration helps (moving towards the limit, or
-        beyond it) keeps the duration with the least excess.
+        Why: the fastest merge to the soft limit (0.5 -> 5.9 rad in 0.66 s) runs at up to
+        20 rad/s, and a host that stalls for 50 ms anywhere from 25 % to 55 % of it leaves the
+        link against the end stop, with a latched ``limit`` fault (measured,
+        tests/test_stop_bounds.py). A slower merge is one the link can stop from whenever the
+        host stalls.
+
+        How: a merge from rest to a step keeps its shape when it is made longer (a nonic; the
+        min-time shapes nearly), its speeds go as 1/T and its accelerations as 1/T^2, so the
+        least factor (in 2 % steps) comes from the stop points of ``plan`` itself
+        (:func:`_stop_factor`) and is checked on the merge made that long. Otherwise (a merge
+        from motion, a moving raw reference, a shape that changed) the duration grows (x1.25)
+        from there until the stop points of 129 points of the merge are in the bounds, then
+        bisects to within 2 %; one that starts where no duration helps (moving towards the
+        limit, or beyond it) keeps the duration with the least excess.
         """
         bounds = self.stop_bounds
         if bounds is None:
             return plan
-        excess = _stop_excess(plan, raw, bounds)
+        p, v, a = _merge_samples(plan, raw)
+        excess = _stop_excess(p, v, a, bounds)
         if excess <= 0.0:
             return plan
         best, best_excess = plan, excess
         lo = hi = plan.duration
+        for _ in range(3):                   # a min-time shape changes a little with T: again from there
+            factor = _stop_factor(p, v, a, bounds)
+            if factor is None:
+                break
+            trial = make(best.duration * factor)
+            p, v, a = _merge_samples(trial, raw)
+            e = _stop_excess(p, v, a, bounds)
+            if e <= 0.0:
+                self.slowed_for_stops += 1
+                return trial
+            if not e < best_excess:
+                break
+            best, best_excess = trial, e
+            lo = hi = trial.duration
         fit = None
         for _ in range(20):
             hi *= 1.25
             trial = make(hi)
-            e = _stop_excess(trial, raw, bounds)
+            e = _stop_excess(*_merge_samples(trial, raw), bounds)
             if e <= 0.0:
                 fit = trial
                 break
             if e > 0.98 * best_excess:
                 break                        # longer no longer helps
             best, best_excess, lo = trial, e, hi
-        self.slowed_for_stops += 1
         if fit is None:
+            if best is not plan:
+                self.slowed_for_stops += 1
             return best
+        self.slowed_for_stops += 1
         while hi - lo > 0.02 * hi:
             mid = 0.5 * (lo + hi)
             trial = make(mid)
-            if _stop_excess(trial, raw, bounds) <= 0.0:
+            if _stop_excess(*_merge_samples(trial, raw), bounds) <= 0.0:
                 fit, hi = trial, mid
             else:
                 lo = mid
@@ -306,18 +330,46 @@ class ReferenceShaper:
         return plan.sample(tau)
 
 
-def _stop_excess(plan: Polynomial, raw: ReferenceSample, bounds: StopBounds) -> float:
-    """rad: how far the stop points of ``raw`` (carried forward) + ``plan`` pass ``bounds`` (0: not at all).
+#: factors tried by :func:`_stop_factor`: 1.15 ** n up to about 25, then 1.01 ** n within the step found
+_STOP_COARSE = 1.15 ** np.arange(1, 24)
+_STOP_FINE = 1.01 ** np.arange(-14, 1)
 
-    Checked on 129 points of the merge and at its end (:meth:`StopBounds.stop_point`).
+
+def _merge_samples(plan: Polynomial, raw: ReferenceSample) -> tuple:
+    """Position (rad), velocity (rad/s), acceleration (rad/s^2) of ``raw`` (carried forward) + ``plan``.
+
+    On 129 points of the merge, its end included.
     """
     tau = np.linspace(0.0, plan.duration, 129)
     p0, v0, a0, j0, _ = raw
     p = plan.derivative_on(tau, 0) + p0 + tau * (v0 + tau * (a0 / 2 + tau * j0 / 6))
     v = plan.derivative_on(tau, 1) + v0 + tau * (a0 + tau * j0 / 2)
     a = plan.derivative_on(tau, 2) + a0 + tau * j0
+    return p, v, a
+
+
+def _stop_excess(p, v, a, bounds: StopBounds) -> float:
+    """rad: how far the stop points (:meth:`StopBounds.stop_point`) of samples pass ``bounds`` (0: not at all)."""
     stop = bounds.stop_point(p, v, a)
     return float(max(stop.max() - bounds.upper, bounds.lower - stop.min(), 0.0))
+
+
+def _stop_factor(p, v, a, bounds: StopBounds) -> Optional[float]:
+    """Least factor (within 1 %) by which the merge sampled as ``p, v, a`` keeps ``bounds``.
+
+    If it kept its shape when made longer (speeds / factor, accelerations / factor^2); None if
+    none up to about 25 does, or the positions themselves are out of the bounds.
+    """
+    def least(factors):
+        k = factors[:, None]
+        stop = bounds.stop_point(p, v / k, a / (k * k))
+        fits = (stop.max(axis=1) <= bounds.upper) & (stop.min(axis=1) >= bounds.lower)
+        return float(factors[np.argmax(fits)]) if fits.any() else None
+
+    coarse = least(_STOP_COARSE)
+    if coarse is None:
+        return None
+    return least(np.maximum(coarse * _STOP_FINE, 1.0)) or coarse
 
 
 def _taylor(s: ReferenceSample, h: float) -> ReferenceSample:
