@@ -16,7 +16,7 @@ import serial
 
 from fjm_bridge import protocol as p
 from fjm_bridge.emulator import firmware_dir
-from fjm_bridge.testing import EmulatorProcess, FreezeMonitor, parse_kv
+from fjm_bridge.testing import EmulatorProcess, FreezeMonitor, judged_window, parse_kv
 from fjm_description.config import load_plant_config
 
 FIRMWARE = firmware_dir()
@@ -99,9 +99,14 @@ def test_emulator_starts_as_one_command_and_announces_the_rig(emulator):
 def test_state_frames_come_at_the_plant_rate(emulator, rate):
     emu = emulator('--rate', str(rate))
     host = Host(emu.link)
-    host.read_for(0.2)
-    s = states(host.read_for(1.0))
-    assert abs(len(s) - rate) <= 0.05 * rate
+
+    def window():
+        host.read_for(0.2)       # what queued up before it
+        return states(host.read_for(1.0))
+
+    # the emulated MCU runs on this VM's clock: a window that the hypervisor spoiled is measured again
+    s, notes = judged_window(window, lambda s: abs(len(s) - rate) <= 0.05 * rate)
+    assert abs(len(s) - rate) <= 0.05 * rate, (len(s), notes)
     seqs = [x.seq for x in s]
     assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:])), 'frames lost on a clean line'
     dts = [(b.t_us - a.t_us) & 0xFFFFFFFF for a, b in zip(s, s[1:])]
@@ -221,3 +226,31 @@ def test_corrupted_bytes_never_give_a_state_the_mcu_did_not_send(emulator):
     assert len(got) > 200
     for s in got:
         assert (s.boot, s.seq, s.t_us, s.link_counts, s.motor_counts, s.u_mv, s.flags) in sent
+
+
+def test_a_window_is_measured_again_only_while_the_machine_spoiled_it(monkeypatch):
+    import fjm_bridge.testing as testing
+    verdicts = []
+
+    class Monitor:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            pass
+
+        def disturbed(self):
+            return verdicts.pop(0)
+
+    monkeypatch.setattr(testing, 'FreezeMonitor', Monitor)
+    counts = iter([300, 390, 420])
+    verdicts[:] = ['8.0% of the CPU time stolen by the hypervisor', '', '']
+    assert judged_window(lambda: next(counts), lambda n: n >= 380)[0] == 390     # spoiled, then good
+    counts = iter([300, 390])
+    verdicts[:] = ['']
+    result, notes = judged_window(lambda: next(counts), lambda n: n >= 380)
+    assert (result, notes) == (300, [])                 # a miss on a quiet machine stands
+    counts = iter([100, 200, 300, 400])
+    verdicts[:] = ['a 40 ms freeze of the whole machine'] * 3
+    result, notes = judged_window(lambda: next(counts), lambda n: n >= 380)
+    assert result == 300 and len(notes) == 3             # three windows at most

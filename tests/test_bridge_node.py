@@ -25,7 +25,7 @@ from nodeproc import BIN, CONFIG, Probe, Processes, session_env  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from fjm_bridge.testing import EmulatorProcess, parse_kv  # noqa: E402
+from fjm_bridge.testing import EmulatorProcess, judged_window, parse_kv  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 
@@ -115,19 +115,31 @@ def test_joint_states_follow_the_contract_and_carry_the_encoder_angles(rig):
     rig.wait_healthy()
     rig.ctl.volts, rig.ctl.active = 1.5, True
     time.sleep(0.3)
-    t0 = time.monotonic()
-    time.sleep(1.0)
-    items = rig.js.since(t0)
+
+    def window():
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        return [m for _, _, m in rig.js.since(t0)]
+
+    def stamps_of(msgs):
+        return [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+
+    def at_400_hz(msgs):
+        # 400 Hz, none lost: counted on the stamps (the MCU's sample times), not on the arrival in
+        # this process, which a busy machine bunches (443 arrived in one second beside two busy processes)
+        stamps = stamps_of(msgs)
+        return len(stamps) > 1 and stamps[-1] - stamps[0] >= 0.5 and \
+            abs((len(stamps) - 1) / (stamps[-1] - stamps[0]) - 400.0) <= 20.0
+
+    # the emulated MCU runs on this VM's clock (seen: 261 Hz in a spell of 24-32 % steal): a window
+    # that the hypervisor spoiled is measured again
+    msgs, notes = judged_window(window, at_400_hz)
     rig.ctl.active = False
-    msgs = [m for _, _, m in items]
     assert all(list(m.name) == ['link_joint', 'motor_joint'] for m in msgs)
-    stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+    stamps = stamps_of(msgs)
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
-    # 400 Hz, none lost: counted on the stamps (the MCU's sample times), not on the arrival in
-    # this process, which a busy machine bunches (443 arrived in one second beside two busy processes)
-    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-    assert stamps[-1] - stamps[0] >= 0.5 and abs(rate - 400.0) <= 20.0, \
-        f'{len(msgs)} /joint_states over {stamps[-1] - stamps[0]:.3f} s of stamps: {rate:.1f} Hz'
+    span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
+    assert at_400_hz(msgs), f'{len(msgs)} /joint_states over {span:.3f} s of stamps; {notes}'
     assert abs(stamps[-1] - time.time()) < 2.0
     sent = _positions_sent(rig.emu)
     pos = [(m.position[0], m.position[1]) for m in msgs]

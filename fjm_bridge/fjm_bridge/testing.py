@@ -260,3 +260,37 @@ class FreezeMonitor:
     def longest(self, t0: float = float('-inf'), t1: float = float('inf')) -> float:
         """Longest freeze overlapping [t0, t1] (realtime s), s."""
         return max((b - a for a, b in self.freezes if a < t1 and b > t0), default=0.0)
+
+    def disturbed(self, freeze: float = 0.02) -> str:
+        """Why the machine, not the code under test, may have decided what was measured meanwhile.
+
+        A freeze of the whole machine of ``freeze`` s or more, or a hypervisor that took
+        :data:`STEAL_DISTURBS` of the CPU time or more; '' if neither.
+        """
+        why = []
+        if self.longest() >= freeze:
+            why.append(f'a {self.longest() * 1e3:.0f} ms freeze of the whole machine')
+        if self.steal >= STEAL_DISTURBS:
+            why.append(f'{self.steal:.1%} of the CPU time stolen by the hypervisor')
+        return '; '.join(why)
+
+
+def judged_window(measure, ok, attempts: int = 3):
+    """Measure ``measure()`` under a :class:`FreezeMonitor`, again only while the machine spoiled it.
+
+    Again (up to ``attempts`` windows) only while a result that fails ``ok`` was disturbed by the
+    machine (:meth:`FreezeMonitor.disturbed`). For a real-time count (frames per second of an
+    emulated MCU) that a VM whose hypervisor steals its CPU cannot keep: the bound stays, and a
+    window the machine spoiled is measured again. Returns ``(result, notes)``: the last result,
+    and why each window that missed was measured again.
+    """
+    notes = []
+    for i in range(attempts):
+        with FreezeMonitor() as monitor:
+            result = measure()
+        why = monitor.disturbed()
+        if not ok(result) and why:
+            notes.append(f'window {i + 1} missed, disturbed by {why}')
+        if ok(result) or not why:
+            break
+    return result, notes
