@@ -119,12 +119,13 @@ def test_joint_states_follow_the_contract_and_carry_the_encoder_angles(rig):
     def window():
         t0 = time.monotonic()
         time.sleep(1.0)
-        return [m for _, _, m in rig.js.since(t0)]
+        return [m for _, _, m in rig.js.since(t0)], time.time()
 
     def stamps_of(msgs):
         return [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
 
-    def at_400_hz(msgs):
+    def at_400_hz(result):
+        msgs = result[0]
         # 400 Hz, none lost: counted on the stamps (the MCU's sample times), not on the arrival in
         # this process, which a busy machine bunches (443 arrived in one second beside two busy processes)
         stamps = stamps_of(msgs)
@@ -133,14 +134,14 @@ def test_joint_states_follow_the_contract_and_carry_the_encoder_angles(rig):
 
     # the emulated MCU runs on this VM's clock (seen: 261 Hz in a spell of 24-32 % steal): a window
     # that the hypervisor spoiled is measured again
-    msgs, notes = judged_window(window, at_400_hz)
+    (msgs, end), notes = judged_window(window, at_400_hz)
     rig.ctl.active = False
     assert all(list(m.name) == ['link_joint', 'motor_joint'] for m in msgs)
     stamps = stamps_of(msgs)
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
-    assert at_400_hz(msgs), f'{len(msgs)} /joint_states over {span:.3f} s of stamps; {notes}'
-    assert abs(stamps[-1] - time.time()) < 2.0
+    assert at_400_hz((msgs, end)), f'{len(msgs)} /joint_states over {span:.3f} s of stamps; {notes}'
+    assert abs(stamps[-1] - end) < 2.0, (stamps[-1] - end, notes)      # stamped on the wall clock
     sent = _positions_sent(rig.emu)
     pos = [(m.position[0], m.position[1]) for m in msgs]
     assert len(set(pos)) > 50, 'the plant did not move under 1.5 V'

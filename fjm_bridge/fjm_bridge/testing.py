@@ -179,7 +179,10 @@ def parse_kv(line: str) -> dict:
 
 
 _FREEZE_MONITOR = r"""
-import os, sys, time
+import os, signal, sys, time
+# SIGINT ends the loop even when it was ignored where the tests were started (a shell's background
+# job inherits SIG_IGN, and Python then installs no KeyboardInterrupt): else each stop waited 5 s
+signal.signal(signal.SIGINT, signal.default_int_handler)
 try:
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
 except (OSError, AttributeError):
