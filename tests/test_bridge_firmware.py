@@ -192,10 +192,16 @@ def test_stall_silences_the_mcu_and_then_the_watchdog_trips(emulator):
     emu.wait_for('EVENT stall')
     t0 = time.monotonic()
     gap_msgs = host.read_for(0.2)
-    assert len(states(gap_msgs)) <= 3                 # at most what was already on the line
     later = states(host.read_for(0.4))
     assert later and time.monotonic() - t0 > 0.3
     assert parse_kv(emu.wait_for('EVENT watchdog', 2.0))['off_after_ms'] > 50   # a hung MCU cannot cut early
+    # the MCU sent nothing for the stall, and what the host read in the gap had been sent before it
+    # (counted on the MCU's own log: how many were still on the line is the host's timing; seen: 4)
+    emu.flush_logs()
+    tx = emu.tx_states()
+    silence, last_before = max(((b['write_ns'] - a['write_ns']) * 1e-9, a['seq']) for a, b in zip(tx, tx[1:]))
+    assert silence >= 0.29, silence
+    assert all(f.seq <= last_before for f in states(gap_msgs)), (last_before, [f.seq for f in states(gap_msgs)])
     host.close()
 
 
