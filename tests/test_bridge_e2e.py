@@ -50,7 +50,7 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
     workdir.mkdir(parents=True, exist_ok=True)
     out = workdir / 'run'
     with EmulatorProcess(workdir, ['--disturbance', str(D)] + list(emu_args), rx_log=rx_log) as emu, \
-            FreezeMonitor(0.02) as monitor:
+            FreezeMonitor(0.02) as monitor, FreezeMonitor(0.05, realtime=False) as normal:
         cmd = [str(RUN), '--hardware', emu.link, '--scenario', 'paper-step', '--duration', str(DURATION),
                '--out', str(out)]
         proc, stdout, _ = run_to_end(cmd, 150)
@@ -69,6 +69,7 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
                     msgs.setdefault(conn.topic, []).append((t * 1e-9, reader.deserialize(raw, conn.msgtype)))
     res['msgs'] = msgs
     res['freeze'] = monitor.longest()
+    res['starved'] = normal.longest()       # the normal-priority processes got no CPU this long
     res['steal'] = monitor.steal
     res['controller_period'] = _longest_state(msgs)
     return res
@@ -166,10 +167,20 @@ def _judged_run(tmp_path, name, emu_args, ok=_within_floors, attempts=3, rx_log=
         earlier.append(res)
 
 
+def _controller_faults(res) -> str:
+    """The controller's fault lines of the run (its log is gone with the CI machine: the message keeps them)."""
+    try:
+        lines = (Path(res['out']) / 'logs' / 'controller.log').read_text(errors='replace').splitlines()
+    except OSError:
+        return ''
+    return '\n'.join(line[:400] for line in lines if 'fault' in line)[-2000:]
+
+
 def _explain(res, earlier=()) -> str:
     text = (f"segment {res['seg']}; longest freeze of the machine {res['freeze'] * 1e3:.0f} ms, "
             f"longest controller period {res['controller_period'] * 1e3:.0f} ms; "
-            f"disturbed: {res.get('disturbed') or 'no'}; emulator {res['emu']}\n{res['stdout'][-1500:]}")
+            f"disturbed: {res.get('disturbed') or 'no'}; emulator {res['emu']}\n{res['stdout'][-1500:]}\n"
+            f"controller faults:\n{_controller_faults(res) or '(none)'}")
     for k, e in enumerate(earlier):
         text = f"attempt {k + 1} failed (rc {e['rc']}, {e['seg']}); disturbed: {e['disturbed']}\n" + text
     return text

@@ -12,6 +12,7 @@ what it sent for the corruption test.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 import os
@@ -336,6 +337,57 @@ def _case1_floors(seg):
 
 
 MCU_STALL = 0.020     # s: a gap this long in the emulated MCU's own STATE clock is QEMU held up
+LINE_HELD = 0.020     # s: the MCU kept one voltage this long against the commands: QEMU's USART held up
+
+
+#: s: the normal-priority processes (recorder, probe, setpoint) got no CPU this long: the real-time
+#: ones (QEMU 0.6-0.9 of a core, controller 0.5, bridge 0.25, relay 0.1-0.3) took both CPUs, and near
+#: the kernel's real-time budget (0.95 s of each CPU's second) the kernel stops them all for the rest
+STARVED = 0.1
+
+
+def _line_held(res) -> float:
+    """Longest time the emulated MCU kept one voltage while the controller asked for others, s.
+
+    From the MCU's own STATE frames (``u_mv``, the voltage on at each tick, on the MCU clock mapped
+    onto the host's by the frame that came through fastest, as the bridge does) against the
+    controller's commands (``/fjm/controller_state``: the sample stamp of each step and its u): a
+    stretch of one ``u_mv`` during which at least 3 commands of other voltages were computed from
+    samples within it (5 ms before its end at the latest, the normal way to the MCU). Through QEMU
+    the commands take effect 4.8 ms (p50) after their sample; beside a busy machine the emulated
+    USART took the host's bytes up to 167 ms late while the STATE frames still came on time
+    (21 Dec). A line that nothing held up scores about one period, a stretch of one tick.
+    """
+    import test_bridge_e2e as e2e   # on sys.path: the case-1 test put it there
+    tx, cs, ref = res['tx'], res['msgs'].get('/fjm/controller_state'), res['msgs'].get('/fjm/reference')
+    if not tx or not cs or not ref:
+        return 0.0
+    labels = cs[0][1].layout.dim[0].label.split(',')
+    k_stamp, k_u, k_on = labels.index('sample_stamp'), labels.index('u_unsat'), labels.index('enabled')
+    k_fault = labels.index('fault')
+    offset = min(x['write_ns'] - x['t_us'] * 1000 for x in tx)
+    mcu_t = [(x['t_us'] * 1000 + offset) * 1e-9 for x in tx]
+    t0 = ref[0][0]
+    commands = {}           # sample stamp -> mV of the step that used it (a held tick republishes)
+    for t, m in cs:
+        if m.data[k_fault]:
+            break           # from a fault on the output is off by design: not the line
+        if t0 <= t <= t0 + e2e.DURATION and m.data[k_on]:
+            commands[m.data[k_stamp]] = p.volts_to_mv(max(-12.0, min(12.0, m.data[k_u])))
+    stamps = sorted(commands)
+    if not stamps:
+        return 0.0
+    worst, a = 0.0, bisect.bisect_left(mcu_t, stamps[0])
+    while a < len(tx) and mcu_t[a] <= stamps[-1] + 0.005:
+        b = a
+        while b + 1 < len(tx) and tx[b + 1]['u_mv'] == tx[a]['u_mv']:
+            b += 1
+        lo, hi = mcu_t[a], mcu_t[b] - 0.005
+        others = sum(1 for st in stamps if lo <= st <= hi and abs(commands[st] - tx[a]['u_mv']) > 2)
+        if others >= 3:
+            worst = max(worst, mcu_t[b] - mcu_t[a])
+        a = b + 1
+    return worst
 
 
 def _disturbed(res) -> str:
@@ -358,34 +410,67 @@ def _disturbed(res) -> str:
     age = e2e._longest_state(res['msgs'], 'sample_age')
     if age >= MCU_STALL:
         why.append(f'the controller went {age * 1e3:.0f} ms without a new sample (the bridge held up)')
+    if res.get('starved', 0.0) >= STARVED:
+        why.append(f"the normal-priority processes got no CPU for {res['starved'] * 1e3:.0f} ms (the "
+                   f"real-time ones took both CPUs)")
+    held = _line_held(res)
+    if held >= LINE_HELD:
+        why.append(f'the emulated MCU kept one voltage for {held * 1e3:.0f} ms while the controller asked for '
+                   f'others (QEMU\'s USART held up)')
     return '; '.join(w for w in why if w)
+
+
+#: P.O. every run that nothing disturbed stays within (%): twice the floor. The floor itself is 5 counts
+#: of the link's peak; through QEMU the peak spreads by a count from run to run (below).
+PO_ANY_CLEAN = 2 * PO_MAX
 
 
 @needs_qemu
 @pytest.mark.skipif(os.environ.get('FJM_QEMU_CASE1') != '1',
-                    reason='case 1 through QEMU met the floors in 22 of 22 runs after the sample clock fix of 21 Dec, '
-                           'but beside one busy process one run latched a limit fault while DDS delivered '
-                           '/fjm/reference seconds late (not explained; fjm_bridge/README.md, "Case 1 through '
-                           'QEMU"): opt in with FJM_QEMU_CASE1=1 until that is understood, so that CI is not flaky')
+                    reason='opt in with FJM_QEMU_CASE1=1: on this 2-core machine the real-time processes of the test '
+                           '(QEMU, controller, bridge, relay: about 1.9 cores) leave the others so little CPU that '
+                           'a setpoint took 43 s to start and the controller latched a limit fault in runs the '
+                           'judge found undisturbed (fjm_bridge/README.md, "Case 1 through QEMU")')
 def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_path, built):
+    """Case 1 through QEMU and serial_bridge meets the sim's floors.
+
+    Up to three runs, until one meets the floors. The path's ~4.8 ms sample -> command latency puts
+    the true P.O. at 0.43 % (offline), read from the encoder to the nearest count (0.1 %), and
+    QEMU's timing moves the peak by a count from run to run: on a calm machine on 21 Dec, 7 runs read
+    0.4 % four times, 0.5 % twice and 0.6 % once (0.5 % allowed). So one run is not the test: the
+    floors must be met in one of three, and every run that the machine did not disturb
+    (:func:`_disturbed`) must stay within twice the P.O. floor and meet the others. It skips,
+    naming why, only when every run was disturbed and none met the floors.
+    """
     pytest.importorskip('rclpy')
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import test_bridge_e2e as e2e   # the same run as with the host emulator: fjm-run --hardware <pty>
-    # up to 3 runs, again only while a failed run was disturbed by the machine (_disturbed); without
-    # the firmware's debug line per COMMAND (rx-log), which costs QEMU CPU
-    res, earlier = e2e._judged_run(tmp_path, 'qemu', ['--qemu'], ok=_case1_floors, attempts=3, rx_log=False,
-                                   disturbed=_disturbed)
-    runs = earlier + [res]
-    seg = res['seg']
-    print(f'\ncase 1 through QEMU: {seg}; runs {len(runs)}; disturbed: ' +
-          ' | '.join(r['disturbed'] or '-' for r in runs), file=sys.stderr)
-    failed = res['rc'] != 0 or not _case1_floors(seg)
-    if failed and all(r['disturbed'] for r in runs):
+    runs = []
+    for i in range(3):
+        # without the firmware's debug line per COMMAND (rx-log), which costs QEMU CPU
+        res = e2e._run(tmp_path / f'qemu-{i + 1}', ['--qemu'], rx_log=False)
+        res['disturbed'] = _disturbed(res)
+        runs.append(res)
+        if res['rc'] == 0 and _case1_floors(res['seg']):
+            break
+    print('\ncase 1 through QEMU: ' + ' | '.join(
+        f"{(r['seg'] or {}).get('settling_time_s')} s, {(r['seg'] or {}).get('overshoot_pct')} %, "
+        f"disturbed: {r['disturbed'] or '-'}" for r in runs), file=sys.stderr)
+    res, earlier = runs[-1], runs[:-1]
+    met = res['rc'] == 0 and _case1_floors(res['seg'])
+    clean = [r for r in runs if not r['disturbed']]
+    if not met and not clean:
         pytest.skip(f'each of {len(runs)} runs was disturbed by the machine (' +
                     ' | '.join(r['disturbed'] for r in runs) + '): the machine, not the firmware, decided it; ' +
                     e2e._explain(res, earlier)[:300])
-    assert res['rc'] == 0, e2e._explain(res, earlier)
+    for r in clean:             # no run the machine left alone is far off, whatever the others did
+        seg = r['seg']
+        assert r['rc'] == 0 and seg is not None, e2e._explain(r)
+        assert seg['settling_time_s'] is not None and seg['settling_time_s'] <= TS_MAX, e2e._explain(r)
+        assert seg['overshoot_pct'] <= PO_ANY_CLEAN and abs(seg['steady_state_error_rad']) <= ESS_MAX + 1e-12, \
+            e2e._explain(r)
+    assert met, e2e._explain(res, earlier)
+    seg = res['seg']
     # the bag holds the whole move (once it began at 0.52 rad: the recorder matched the setpoint late)
     assert seg['from'] == pytest.approx(0.0, abs=0.01) and seg['to'] == pytest.approx(math.pi / 2), seg
-    assert _case1_floors(seg), res['disturbed'] + '; ' + e2e._explain(res, earlier)
     assert int(res['emu']['cmd_seq_gaps']) == 0 and int(res['emu']['rx_frames']) > 0.8 * 400 * e2e.DURATION

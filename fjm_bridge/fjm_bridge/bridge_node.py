@@ -28,6 +28,9 @@ Safety
 * no valid STATE for ``state_timeout`` s -> ERROR, commands blocked; a port that fails, or
   gives no valid frame for ``silence_reopen`` s, is closed and reopened every
   ``reopen_period`` s (unplug/replug, a USB adapter that hangs);
+* flow control: a command is held back while ``max_in_flight`` COMMANDs are written and not
+  yet acknowledged by a STATE (a newer one replaces it); it goes out at the next
+  acknowledgement, or ``in_flight_timeout`` s after the last write (PROTOCOL.md, "Flow control");
 * on shutdown (SIGINT/SIGTERM) it sends disable before closing the port.
 
 Parameters
@@ -37,7 +40,8 @@ Parameters
 ``motor_encoder.{counts_per_rev,gear_ratio,direction,offset}`` (plant.yaml),
 ``command_timeout``, ``state_timeout``, ``reopen_period``, ``silence_reopen``, ``keepalive_period``,
 ``max_lag`` (s), ``max_joint_speed`` (rad/s), ``velocity_window``, ``on_reset``
-(continue | raw), ``exclusive``, ``executor``, ``realtime_priority``.
+(continue | raw), ``max_in_flight`` (0: off), ``in_flight_timeout`` (s), ``exclusive``, ``executor``,
+``realtime_priority``.
 """
 
 from __future__ import annotations
@@ -96,6 +100,10 @@ BRIDGE_PARAMETERS = {
     'velocity_window': ParamSpec(8, Range(1, 1000), 'samples of the /joint_states velocity difference'),
     'on_reset': ParamSpec('continue', Range(choices=('continue', 'raw')),
                           'after an MCU reset: continue = angles carried over, raw = counters from 0'),
+    'max_in_flight': ParamSpec(3, Range(0, 64), 'flow control: COMMANDs written and not yet acknowledged by a '
+                                                'STATE before a new one is held back (0: off)'),
+    'in_flight_timeout': ParamSpec(0.02, _POS, 'flow control: a held command goes out this long after the '
+                                               'last write even without an acknowledgement, s'),
     'exclusive': ParamSpec(True, None, 'lock the port (no second process can open it)', read_only=True),
     'executor': ParamSpec('events', Range(choices=('events', 'single')), 'rclpy executor', read_only=True),
     'latency_log': ParamSpec('', None, 'benchmarks: write "link_counts read_ns published_ns" (CLOCK_REALTIME) '
@@ -121,7 +129,8 @@ def link_config(params: dict) -> LinkConfig:
         state_timeout=params['state_timeout'], keepalive_period=params['keepalive_period'],
         max_lag=params['max_lag'], max_joint_speed=params['max_joint_speed'],
         velocity_window=params['velocity_window'], on_reset=params['on_reset'],
-        silence_reopen=params['silence_reopen'])
+        silence_reopen=params['silence_reopen'], max_in_flight=params['max_in_flight'],
+        in_flight_timeout=params['in_flight_timeout'])
 
 
 class BridgeNode(Node):

@@ -13,6 +13,11 @@ topics, so every safety rule lives here and is tested with plain pytest:
 * a controller command is forwarded, clamped to +-u_max, only while fresh
   STATE frames arrive; otherwise, and for a non-finite value, 0 V and disable
   are sent;
+* a controller command is held back while ``max_in_flight`` COMMANDs are on
+  their way (written, not yet in a STATE's ``cmd_seq``), a newer one replacing
+  it, and goes out when a STATE acknowledges one, or ``in_flight_timeout`` after
+  the last write (PROTOCOL.md, "Flow control"): a line that is held up then
+  carries the newest command, not a queue of old ones;
 * with no controller command for ``command_timeout`` the host sends 0 V,
   disabled, every ``keepalive_period`` (the MCU's own watchdog is the second
   line of defence);
@@ -51,6 +56,8 @@ class LinkConfig:
     on_reset: str = 'continue'          # 'continue': angles stay continuous across an MCU reset; 'raw'
     reset_warn_time: float = 5.0        # s a reset keeps the diagnostics at WARN
     silence_reopen: float = 1.0         # s without any valid frame on an open port -> reopen it
+    max_in_flight: int = 3              # COMMANDs written and not yet acknowledged by a STATE; 0: no limit
+    in_flight_timeout: float = 0.02     # s after the last write when a held command goes out anyway
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,8 @@ class LinkStats:
     commands_clamped: int = 0
     commands_nonfinite: int = 0
     commands_blocked: int = 0   # controller commands replaced by 0 V (link not healthy)
+    commands_held: int = 0      # held back while max_in_flight were on their way (flow control)
+    commands_superseded: int = 0   # held commands replaced by a newer one before they went out
     seq_gaps: int = 0
     frames_lost: int = 0
     resets: int = 0
@@ -139,6 +148,10 @@ class Link:
         self.last_state: Optional[p.State] = None
         self.last_error: Optional[p.ErrorReport] = None
         self._cmd_seq = 0
+        self._acked_seq: Optional[int] = None      # cmd_seq of the newest STATE of this boot
+        self._written: deque = deque(maxlen=64)    # seq of each COMMAND written in this boot, in order
+        self._held: Optional[float] = None         # a command (V) waiting for the line (flow control)
+        self._last_write = -math.inf               # when the last COMMAND was written
         self._last_controller_cmd: Optional[float] = None
         self._host_timed_out = True
         self._last_keepalive = -math.inf
@@ -190,6 +203,7 @@ class Link:
             else:
                 self.last_error = msg
                 self.stats.mcu_errors[msg.name] = msg.count
+        out.extend(self._release(now))
         return samples, out
 
     def _on_hello(self, h: p.Hello, now: float) -> None:
@@ -232,6 +246,9 @@ class Link:
 
     def _new_boot(self) -> None:
         self.last_state = None
+        self._acked_seq = None      # the new boot's cmd_seq starts at 0: no acknowledgement to count on
+        self._written = deque(maxlen=64)
+        self._held = None
         self._candidate: Optional[p.State] = None
         self._new_anchor()
 
@@ -252,6 +269,7 @@ class Link:
                 self._lose_anchor()
             out.extend(self._request_hello(now))
             return None
+        self._acked_seq = s.cmd_seq
         if self.incompatible:
             if h.version == p.PROTOCOL_VERSION and h.link_cpr > 0 and h.motor_cpr > 0:
                 self._carry = (s.link_counts, s.motor_counts, h.link_cpr, h.motor_cpr)   # answer 5
@@ -350,14 +368,56 @@ class Link:
             v = math.nan
         if not math.isfinite(v):
             self.stats.commands_nonfinite += 1
+            self._held = None           # a held command never outlives a refusal
             return self._disable_frame()
         if not self.healthy(now):
             self.stats.commands_blocked += 1
+            self._held = None
             return self._disable_frame()
         if abs(v) > self.cfg.u_max:
             self.stats.commands_clamped += 1
+        if self._backed_up(now):
+            if self._held is not None:
+                self.stats.commands_superseded += 1
+            self.stats.commands_held += 1
+            self._held = v
+            return b''
+        if self._held is not None:      # the line took it meanwhile: the newer one goes instead
+            self.stats.commands_superseded += 1
+            self._held = None
+        return self._forward(v, now)
+
+    def _forward(self, v: float, now: float) -> bytes:
         self.stats.commands_forwarded += 1
+        self._last_write = now
         return self._frame(p.Command.from_volts(self._next_seq(), v, True, self.cfg.u_max))
+
+    def in_flight(self) -> Optional[int]:
+        """Count the COMMANDs written since the one the newest STATE acknowledges (None: not known).
+
+        Not known (no flow control then) before a STATE of this boot, or when its ``cmd_seq`` is
+        none of the last 64 this boot wrote: 0 before the boot's first COMMAND, or an MCU that
+        does not fill it in.
+        """
+        written, acked = self._written, self._acked_seq
+        if acked is None or acked not in written:
+            return None
+        return len(written) - 1 - written.index(acked)
+
+    def _backed_up(self, now: float) -> bool:
+        """Whether a command now would queue behind ``max_in_flight`` others (PROTOCOL.md, "Flow control")."""
+        n, cfg = self.in_flight(), self.cfg
+        return (cfg.max_in_flight > 0 and n is not None and n >= cfg.max_in_flight
+                and now - self._last_write < cfg.in_flight_timeout)
+
+    def _release(self, now: float) -> list:
+        """The held command's frame, once the line takes it (and the link is still healthy)."""
+        if self._held is None or self._backed_up(now):
+            return []
+        v, self._held = self._held, None
+        if self._host_timed_out or not self.healthy(now):
+            return []     # the host watchdog or the link took over meanwhile: no old command
+        return [self._forward(v, now)]
 
     def poll(self, now: float) -> list:
         """Call every few ms: host watchdog, keepalive while idle, HELLO requests. Returns frames to write."""
@@ -372,6 +432,7 @@ class Link:
             if now - self._last_keepalive >= self.cfg.keepalive_period:
                 self._last_keepalive = now
                 out.append(self._disable_frame())
+        out.extend(self._release(now))     # (in_flight_timeout: no STATE acknowledged it)
         if self.hello is None:
             out.extend(self._request_hello(now))
         return out
@@ -391,6 +452,7 @@ class Link:
 
     def _next_seq(self) -> int:
         self._cmd_seq = (self._cmd_seq + 1) & 0xFFFF
+        self._written.append(self._cmd_seq)
         return self._cmd_seq
 
     def _frame(self, msg) -> bytes:
@@ -447,6 +509,8 @@ class Link:
             'unannounced_states': st.unannounced, 'hello_requests': st.hello_requests,
             'commands_forwarded': st.commands_forwarded, 'commands_clamped': st.commands_clamped,
             'commands_nonfinite': st.commands_nonfinite, 'commands_blocked': st.commands_blocked,
+            'commands_held': st.commands_held, 'commands_superseded': st.commands_superseded,
+            'commands_in_flight': self.in_flight() if self.in_flight() is not None else -1,
             'host_watchdog_trips': st.host_watchdog_trips,
             'last_frame_age_ms': (round((now - self.last_fresh_at) * 1e3, 1)
                                   if self.last_fresh_at is not None else -1.0),

@@ -183,15 +183,16 @@ import os, signal, sys, time
 # SIGINT ends the loop even when it was ignored where the tests were started (a shell's background
 # job inherits SIG_IGN, and Python then installs no KeyboardInterrupt): else each stop waited 5 s
 signal.signal(signal.SIGINT, signal.default_int_handler)
-try:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
-except (OSError, AttributeError):
-    pass
+if sys.argv[2] == '1':
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+    except (OSError, AttributeError):
+        pass
 threshold = int(float(sys.argv[1]) * 1e9)
 prev = time.time_ns()
 try:
     while True:
-        time.sleep(0.0005)
+        time.sleep(float(sys.argv[3]))
         now = time.time_ns()
         if now - prev > threshold:
             print(prev, now, flush=True)
@@ -229,10 +230,15 @@ class FreezeMonitor:
     The loop sees its own CPU only. ``fm.steal`` is the share of all CPUs' time that the
     hypervisor took from this VM meanwhile (``/proc/stat``'s steal; 0.0 where it is not counted):
     it also holds up one process of a loop at a time, which no freeze shows (see ``STEAL_DISTURBS``).
+
+    ``realtime=False`` runs the loop at normal priority instead: then a gap is the time the
+    machine left the normal processes (a recorder, a probe, a setpoint node) no CPU at all, as
+    real-time ones that take both CPUs do.
     """
 
-    def __init__(self, threshold: float = 0.002):
+    def __init__(self, threshold: float = 0.002, realtime: bool = True):
         self.threshold = threshold
+        self.realtime = realtime
         self.freezes: list = []
         self.steal = 0.0
         self.proc = None
@@ -240,8 +246,10 @@ class FreezeMonitor:
 
     def __enter__(self) -> 'FreezeMonitor':
         self._cpu0 = _cpu_times()
-        self.proc = subprocess.Popen([sys.executable, '-c', _FREEZE_MONITOR, str(self.threshold)],
-                                     stdout=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen([sys.executable, '-c', _FREEZE_MONITOR, str(self.threshold),
+                                      '1' if self.realtime else '0',
+                                      # normal priority: 100 Hz, so it takes little of what it measures
+                                      '0.0005' if self.realtime else '0.01'], stdout=subprocess.PIPE, text=True)
         return self
 
     def __exit__(self, *exc) -> None:
