@@ -147,5 +147,8 @@ def test_lqr_runs_live_and_its_integral_takes_the_sims_disturbance(procs):
             return len(recent) == 200 and abs(sum(recent) / 200 - u_hold) < 0.1
 
         assert probe.wait_for(holding, timeout=15), 'the integral did not take the 50 N*m'
-        assert abs(joints.last().position[0] - target) < 3 * COUNT
+        # the 0.5-s mean of u reaches u_hold while the link is still coming back (4 counts off
+        # at that instant once, beside a busy process): the link must then settle, u still holding
+        back = probe.wait_for(lambda: holding() and abs(joints.last().position[0] - target) < 3 * COUNT, timeout=5)
+        assert back, f'the link stayed at {joints.last().position[0]:.4f} rad for {target} rad'
         assert ctl.alive()
