@@ -341,8 +341,8 @@ LINE_HELD = 0.020     # s: the MCU kept one voltage this long against the comman
 
 
 #: s: the normal-priority processes (recorder, probe, setpoint) got no CPU this long: the real-time
-#: ones (QEMU 0.6-0.9 of a core, controller 0.5, bridge 0.25, relay 0.1-0.3) took both CPUs, and near
-#: the kernel's real-time budget (0.95 s of each CPU's second) the kernel stops them all for the rest
+#: ones (QEMU 0.6-0.9 of a core, controller 0.5, bridge 0.25, relay 0.1-0.3) took both CPUs (the
+#: kernel lets them have up to 0.95 s of each CPU's second)
 STARVED = 0.1
 
 
@@ -356,7 +356,7 @@ def _line_held(res) -> float:
     samples within it (5 ms before its end at the latest, the normal way to the MCU). Through QEMU
     the commands take effect 4.8 ms (p50) after their sample; beside a busy machine the emulated
     USART took the host's bytes up to 167 ms late while the STATE frames still came on time
-    (21 Dec). A line that nothing held up scores about one period, a stretch of one tick.
+    (21 Dec). A line that nothing held up scores 0 (7 of 7 calm runs).
     """
     import test_bridge_e2e as e2e   # on sys.path: the case-1 test put it there
     tx, cs, ref = res['tx'], res['msgs'].get('/fjm/controller_state'), res['msgs'].get('/fjm/reference')
