@@ -53,7 +53,7 @@ class LineMcu:
             self.queue.append((self.deliver(t, len(data)), data))
 
     def run_to(self, t: float, on_apply=None) -> None:
-        """Take every byte that arrived by ``t``; ``on_apply(t_arrival, volts)`` before each command acts."""
+        """Take every byte that arrived by ``t``; ``on_apply(t_arrival)`` before each command acts."""
         while self.queue and self.queue[0][0] <= t:
             at, data = self.queue.pop(0)
             for msg in self.decoder.feed(data):
@@ -139,7 +139,7 @@ def test_without_acknowledgements_the_line_still_gets_a_command_every_in_flight_
         link.on_bytes(mcu.state(t), t)
         if link.command(1.0, t):
             times.append(t)
-        if any(f[0:1] != b'' for f in link.poll(t + 0.001)):
+        if link.poll(t + 0.001):
             times.append(t + 0.001)
     gaps = np.diff([t for t in times if t > 0.15])
     assert gaps.max() <= LinkConfig().in_flight_timeout + T + 1e-9
@@ -179,7 +179,7 @@ def _case1_through_a_held_up_line(max_in_flight: int, seed: int) -> tuple:
     STATE is read 0.3 ms later, the loop's command is written at once; the line delivers in 3 ms
     (as through QEMU, p50) at 6000 bytes/s (1.5 times what 400 commands/s need: QEMU's USART takes a
     byte per guest interrupt), and at 5 random moments a second it is held up for 10-35 ms.
-    Returns (P.O. %, longest sample -> application delay in s)."""
+    Returns P.O. (%)."""
     rng = np.random.default_rng(seed)
     holds, t = [], 0.02
     while t < 1.2:
@@ -195,7 +195,7 @@ def _case1_through_a_held_up_line(max_in_flight: int, seed: int) -> tuple:
     traj = paper_case1()
     mcu = LineMcu(holds, base=0.003, rate=6000.0)
     link = _started(mcu, LinkConfig(max_in_flight=max_in_flight))
-    t_plant, peak, made = 0.0, -math.inf, {}
+    t_plant, peak = 0.0, -math.inf
 
     def advance(to):            # the plant runs on the voltage the MCU applies
         nonlocal t_plant
@@ -203,16 +203,12 @@ def _case1_through_a_held_up_line(max_in_flight: int, seed: int) -> tuple:
             plant.step(mcu.u, to - t_plant)
             t_plant = to
 
-    delays = []
     for k in range(1, int(1.2 / T)):
         s = k * T
         mcu.run_to(s, on_apply=advance)
         advance(s)
         peak = max(peak, plant.x[0])
         frame = mcu.state(s, enc_l.counts(plant.x[0]), enc_m.counts(plant.x[2]))
-        for at, _, u in mcu.applied[-3:]:
-            if u in made and at <= s:
-                delays.append(at - made.pop(u))
         rx = s + 0.0003
         samples, out = link.on_bytes(frame, rx)
         mcu.write(rx, b''.join(out))
@@ -221,11 +217,10 @@ def _case1_through_a_held_up_line(max_in_flight: int, seed: int) -> tuple:
         x = samples[-1]
         res = loop.step(x.link_angle, x.motor_angle, traj.sample(s), T)
         assert not res.fault
-        made[p.volts_to_mv(res.u) / 1000.0] = s
         mcu.write(rx, link.command(res.u, rx))
         for f in link.poll(rx + 0.001):
             mcu.write(rx + 0.001, f)
-    return 100.0 * (peak - math.pi / 2) / (math.pi / 2), max(delays, default=0.0)
+    return 100.0 * (peak - math.pi / 2) / (math.pi / 2)
 
 
 def test_case1_through_a_held_up_line_stays_near_the_floors_with_flow_control():
@@ -233,7 +228,7 @@ def test_case1_through_a_held_up_line_stays_near_the_floors_with_flow_control():
     command) 3 of them ran away (75-750 % overshoot, commands applied up to 62 ms late); with it
     the worst was 2.2 % (seed 7: hold-ups back to back, 61 ms) and the other nine under 1 %
     (0.41 % when nothing holds the line up)."""
-    queued = [_case1_through_a_held_up_line(0, seed)[0] for seed in range(10)]
-    flow = [_case1_through_a_held_up_line(LinkConfig().max_in_flight, seed)[0] for seed in range(10)]
+    queued = [_case1_through_a_held_up_line(0, seed) for seed in range(10)]
+    flow = [_case1_through_a_held_up_line(LinkConfig().max_in_flight, seed) for seed in range(10)]
     assert sum(po > 50.0 for po in queued) >= 2, queued          # what the queue does
     assert max(flow) < 2.5 and sum(po < 1.0 for po in flow) >= 9, flow

@@ -495,6 +495,7 @@ class Link:
             message = 'since the last report: ' + ', '.join(f'{v} {k.replace("_", " ")}'
                                                             for k, v in recent.items())
         s, h = self.last_state, self.hello
+        in_flight = self.in_flight()
         values = {
             'connected': self.connected,
             'healthy': self.healthy(now),
@@ -510,7 +511,7 @@ class Link:
             'commands_forwarded': st.commands_forwarded, 'commands_clamped': st.commands_clamped,
             'commands_nonfinite': st.commands_nonfinite, 'commands_blocked': st.commands_blocked,
             'commands_held': st.commands_held, 'commands_superseded': st.commands_superseded,
-            'commands_in_flight': self.in_flight() if self.in_flight() is not None else -1,
+            'commands_in_flight': in_flight if in_flight is not None else -1,
             'host_watchdog_trips': st.host_watchdog_trips,
             'last_frame_age_ms': (round((now - self.last_fresh_at) * 1e3, 1)
                                   if self.last_fresh_at is not None else -1.0),
