@@ -47,23 +47,38 @@ def _setpoint_values(diag) -> list[dict]:
             if st.hardware_id == 'setpoint']
 
 
+def _history_qos():
+    """A reader that asks for the publisher's history, as the recorder and ros2 bag record do."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    return QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def test_the_profile_starts_once_min_subscribers_have_matched_and_each_sees_its_beginning(procs):
     """fjm-run asks for its controller, recorder and probe: a recorder that matched after the
     first message lost the start of the move. Nothing goes out while one of two has matched, and
-    both then receive the profile from t = 0 (cos 0 = 1)."""
+    both then receive the profile from t = 0 (cos 0 = 1). The publisher's side of a match comes
+    before the reader's (a reader new to the graph missed the first 110 ms after 0.25 s of
+    match_settle in a CI run); a reader that asks for the history gets those messages all the
+    same, and so does one that comes 0.5 s after the start."""
     with Probe('sp_first') as first:
-        ref_first = first.subscribe('/fjm/reference', JointTrajectory)
+        ref_first = first.subscribe('/fjm/reference', JointTrajectory, _history_qos())
         diag = first.subscribe('/diagnostics', DiagnosticArray)
         procs.start('setpoint', params={'profile': 'paper-cosine', 'rate': 100.0, 'min_subscribers': 2})
         procs.wait_for(lambda: any(v.get('matched_subscribers') == '1' and v.get('min_subscribers') == '2'
                                    for v in _setpoint_values(diag)), 60, 'the setpoint waiting, 1 of 2 matched')
         assert len(ref_first) == 0, 'the profile started before its second subscriber matched'
         with Probe('sp_second') as second:
-            ref_second = second.subscribe('/fjm/reference', JointTrajectory)
+            ref_second = second.subscribe('/fjm/reference', JointTrajectory, _history_qos())
             procs.wait_for(lambda: len(ref_first) > 0 and len(ref_second) > 0, 60, 'the first /fjm/reference')
-            a, b = ref_first.messages()[0], ref_second.messages()[0]
+            procs.wait_for(lambda: _stamp(ref_first.messages()[-1]) - _stamp(ref_first.messages()[0]) > 0.5, 60,
+                           '0.5 s of the profile')
+            with Probe('sp_late') as late:
+                ref_late = late.subscribe('/fjm/reference', JointTrajectory, _history_qos())
+                procs.wait_for(lambda: len(ref_late) > 0, 60, 'the history on a late reader')
+                a, b, c = ref_first.messages()[0], ref_second.messages()[0], ref_late.messages()[0]
     assert a.points[0].positions[0] == pytest.approx(1.0, abs=1e-4)
     assert (_stamp(b), b.points[0].positions[0]) == (_stamp(a), a.points[0].positions[0])
+    assert (_stamp(c), c.points[0].positions[0]) == (_stamp(a), a.points[0].positions[0])
 
 
 def test_a_yaml_list_of_points_is_sent_as_one_trajectory(procs, tmp_path):

@@ -169,6 +169,84 @@ def test_duration_and_a_topic_outside_the_contract(tmp_path, node):
     assert meta['custom_data'] == {'fjm.scenario': 'test'}
 
 
+def _written_through_upgrade(before: list[bytes], replay: list[bytes]) -> list[bytes]:
+    """What the recorder writes of a topic: ``before`` from its volatile reader, then ``replay``
+    from the transient-local reader that replaces it (the writer's history, then new messages)."""
+    from fjm_controller.recorder import _Topic
+    topic = _Topic('/fjm/reference', 'trajectory_msgs/msg/JointTrajectory')
+    out = []
+    for data in before:
+        out.append(data)
+        topic.count += 1
+        topic.note(data)
+    topic.start_replay()
+    for data in replay:
+        if not topic.replayed_already(data):
+            out.append(data)
+    return out
+
+
+@pytest.mark.parametrize('before, replay, expected', [
+    # lost before the volatile reader matched, then written by it, then new
+    ([b'3', b'4'], [b'1', b'2', b'3', b'4', b'5'], [b'3', b'4', b'1', b'2', b'5']),
+    # two equal messages written are two in the replay; a later equal one is new
+    ([b'a', b'a'], [b'a', b'a', b'b', b'a'], [b'a', b'a', b'b', b'a']),
+    # nothing written before: the whole history
+    ([], [b'1', b'2'], [b'1', b'2']),
+    # the history no longer holds the first written ones
+    ([b'1', b'2', b'3'], [b'2', b'3', b'4', b'1'], [b'1', b'2', b'3', b'4', b'1']),
+], ids=['lost-written-new', 'equal-messages', 'nothing-before', 'history-shorter'])
+def test_a_replayed_history_is_written_without_what_was_written_already(before, replay, expected):
+    assert _written_through_upgrade(before, replay) == expected
+
+
+def test_a_latched_publisher_is_recorded_from_its_first_message_and_each_message_once(tmp_path, node):
+    """The setpoint publishes /fjm/reference transient local, as a latched topic: a recorder that
+    comes after the publisher's first messages (here: started after 50 of them; on a loaded
+    machine its side of the match can come late) still gets them from the publisher's history,
+    and what its first (volatile) reader wrote meanwhile is not written twice."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from fjm_description.ros_common import REFERENCE_QOS
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    ref = node.create_publisher(JointTrajectory, '/fjm/reference', REFERENCE_QOS)
+    counts = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == 'fjm_recorder':
+                counts.update({kv.key: int(kv.value) for kv in st.values})
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+
+    def send(k):
+        ref.publish(JointTrajectory(joint_names=['link_joint'], points=[JointTrajectoryPoint(positions=[float(k)])]))
+
+    n_before, n = 50, 250
+    for k in range(n_before):
+        send(k)
+    bag = tmp_path / 'bag'
+    proc = _start_recorder(bag, '--topics', '/fjm/reference', '/fjm/motor_voltage')
+    try:
+        _wait_subscribed(node, proc, ['/fjm/reference'])
+        for k in range(n_before, n):   # 100 Hz, while the recorder adapts its reader
+            send(k)
+            _spin(node, 0.01)
+        end = time.monotonic() + 30    # until it has written as many as were sent
+        while counts.get('/fjm/reference', 0) < n and time.monotonic() < end:
+            assert proc.poll() is None, proc.stdout.read().decode(errors='replace')
+            _spin(node, 0.1)
+        _spin(node, 0.5)   # a duplicate written late would come now
+        os.kill(proc.pid, signal.SIGINT)
+        rc = proc.wait(15)
+        log = proc.stdout.read().decode(errors='replace')
+    finally:
+        _reap(proc)
+    assert rc == 0, log
+    values = [m.points[0].positions[0] for m in _read(bag)['/fjm/reference']]
+    assert sorted(values) == [float(k) for k in range(n)], log
+
+
 def test_existing_output_is_not_overwritten(tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()

@@ -21,9 +21,13 @@ of each topic): ``fjm_recorder``, with the message count of every topic.
 QoS: the contract topics are subscribed at once with a reliable, volatile
 reader and a deep queue; that matches default-QoS publishers (``ros2 topic pub``,
 every node of this stack) and reliable latched ones. If a best-effort publisher
-appears, the subscription is remade best-effort so it still matches. Topics of
-unknown type are subscribed once a publisher shows their type, with QoS adapted
-to the offered one, as ``ros2 bag record`` does.
+appears, the subscription is remade best-effort so it still matches. If every
+publisher of a topic is reliable and transient local (the setpoint's
+``/fjm/reference``), it is remade transient local: the publisher's history then
+brings what this reader's side of the match came too late for, and what the
+volatile reader had written already is not written twice. Topics of unknown type
+are subscribed once a publisher shows their type, with QoS adapted to the offered
+one, as ``ros2 bag record`` does.
 
 Usage::
 
@@ -41,6 +45,7 @@ import math
 import signal
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -115,8 +120,45 @@ class _Topic:
     subscription: Any = None
     callback: Any = None
     best_effort: bool = False
+    latched: bool = False     # the reader is transient local
     count: int = 0
     warned: set = field(default_factory=set)
+    # raw messages written from the volatile reader (its first QUEUE_DEPTH), and after the switch
+    # to a transient-local reader those its replay of the writer's history has still to bring
+    seen: Counter | None = field(default_factory=Counter)
+    replayed: Counter | None = None
+    replay_matched: bool = False
+
+    def note(self, data: bytes) -> None:
+        """Remember a message of the volatile reader, in case a transient-local one replays it."""
+        if self.seen is not None:
+            self.seen[data] += 1
+            if self.count >= QUEUE_DEPTH:
+                self.seen = None
+
+    def start_replay(self) -> None:
+        """The reader becomes transient local: its replay will repeat what was already written."""
+        self.replayed, self.seen, self.replay_matched = self.seen or None, None, False
+
+    def replayed_already(self, data: bytes) -> bool:
+        """True for a message of the replay that the volatile reader had written already.
+
+        The replay comes in the writer's order: messages the volatile reader lost, then the ones
+        it wrote, then new ones. A message equal byte for byte (stamp included) to one written
+        counts once against it; the first unknown one after a match ends the replay.
+        """
+        pending = self.replayed
+        if not pending:
+            return False
+        if pending[data] > 0:
+            pending[data] -= 1
+            self.replay_matched = True
+            if pending[data] == 0:
+                del pending[data]
+            return True
+        if self.replay_matched:
+            self.replayed = None
+        return False
 
 
 class BagRecorder:
@@ -192,14 +234,21 @@ class BagRecorder:
             self.node.destroy_subscription(topic.subscription)
         conn = topic.connection
         write = self.writer.write
+        if transient_local and not topic.latched:
+            topic.start_replay()
+        elif not transient_local:
+            topic.replayed = None
 
         def callback(data: bytes, info: dict, _topic=topic, _conn=conn, _write=write) -> None:
             if self.closed:
+                return
+            if _topic.replayed is not None and _topic.replayed_already(data):
                 return
             # the middleware's receive time: set as the sample arrives, however late this
             # process gets to it on a loaded machine
             _write(_conn, info.get('received_timestamp') or time.time_ns(), data)
             _topic.count += 1
+            _topic.note(data)
             if _topic.count == 1:  # tell the runner promptly that this topic flows
                 self.publish_diagnostics()
 
@@ -207,10 +256,20 @@ class BagRecorder:
             cls, topic.name, callback, self._qos(best_effort, transient_local), raw=True)
         topic.callback = callback
         topic.best_effort = best_effort
+        topic.latched = transient_local
+        if transient_local or best_effort:
+            topic.seen = None   # nothing will replay what this reader writes
         self.generation += 1
 
     def _check_graph(self) -> None:
-        """Learn types of untyped topics; downgrade to best effort when such a publisher appears."""
+        """Learn types of untyped topics; adapt each reader to the publishers on the graph.
+
+        A best-effort publisher makes the reader best effort. When every publisher is reliable
+        and transient local (the setpoint's ``/fjm/reference``), the volatile reader is remade
+        transient local, so that the bag gets what the publisher sent before this reader's side
+        of the match, each message once; a volatile publisher joining them makes it volatile
+        again (a transient-local reader does not match it).
+        """
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
         for topic in self.topics.values():
             if self.closed:
@@ -223,6 +282,7 @@ class BagRecorder:
             if not infos:
                 continue
             best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
             if topic.subscription is None:
                 if topic.msgtype is None:
                     types = sorted({i.topic_type for i in infos})
@@ -232,11 +292,17 @@ class BagRecorder:
                             topic.warned.add('types')
                         continue
                     topic.msgtype = types[0]
-                latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
                 self._subscribe(topic, best_effort, latched)
             elif best_effort and not topic.best_effort:
                 self.node.get_logger().info(f'{topic.name}: best-effort publisher seen, reader made best effort')
                 self._subscribe(topic, True)
+            elif latched and not best_effort and not topic.latched and topic.count < QUEUE_DEPTH:
+                self.node.get_logger().info(f'{topic.name}: transient-local publishers only, reader made transient '
+                                            f'local ({topic.count} messages written before)')
+                self._subscribe(topic, False, True)
+            elif topic.latched and not latched:
+                self.node.get_logger().info(f'{topic.name}: volatile publisher seen, reader made volatile')
+                self._subscribe(topic, best_effort)
 
     # -- the loop ------------------------------------------------------------------------------
 

@@ -26,6 +26,11 @@ Modes (parameter ``mode``):
 ``auto``        (default) trajectory for a list of points, stream otherwise.
 
 joint_names is ``[link_joint]``; angles in rad, times in s.
+
+QoS: reliable, transient local, keep-last 1000 (:data:`fjm_description.ros_common.REFERENCE_QOS`).
+A subscriber that asks for transient local (the recorder, ``ros2 bag record``) receives the
+profile from its first message even when its side of the match comes after the start; a volatile
+one (the controller) receives what is sent after its match.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from pathlib import Path
 import yaml
 
 from fjm_description.config import ConfigError, Range
-from fjm_description.ros_common import (LINK_JOINT, PUBLISHER_QOS, Diagnostics, ParamSpec,
+from fjm_description.ros_common import (LINK_JOINT, REFERENCE_QOS, Diagnostics, ParamSpec,
                                         attach_parameter_validation, declare_parameters, run_node, unknown_overrides)
 from fjm_controller.trajectories import (Constant, PointTrajectory, SmoothStepSequence, paper_case1,
                                          paper_case2, trajectory_from_spec)
@@ -160,7 +165,7 @@ class SetpointNode(Node):
         self._t0 = None             # monotonic ns of the first message: t = 0 of the profile
         self._matched_since = None  # monotonic ns since min_subscribers have been matched
         self._start_ns = time.monotonic_ns() + int(self.params['start_delay'] * 1e9)
-        self._pub = self.create_publisher(JointTrajectory, '/fjm/reference', PUBLISHER_QOS)
+        self._pub = self.create_publisher(JointTrajectory, '/fjm/reference', REFERENCE_QOS)
         self._msg = JointTrajectory(joint_names=[LINK_JOINT])
         self._msg.points = [JointTrajectoryPoint(positions=[0.0], velocities=[0.0], accelerations=[0.0])]
         self.diagnostics = Diagnostics(self, hardware_id='setpoint', update=self._fill_diagnostics)
@@ -215,7 +220,9 @@ class SetpointNode(Node):
 
         The publisher counts a reader as matched before that reader has matched it back, and a
         volatile reader drops what comes before: the second of two probes missed the first
-        message, 10 ms ahead of its own match (tests/test_node_setpoint.py).
+        message, 10 ms ahead of its own match, and in a CI run on a loaded machine the first
+        110 ms after 0.25 s of settling (tests/test_node_setpoint.py). The settle covers the
+        usual case for volatile readers; transient-local ones get the history anyway.
         """
         if self._matched() < self.params['min_subscribers']:
             self._matched_since = None

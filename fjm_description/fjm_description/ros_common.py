@@ -13,7 +13,7 @@ to the plain modules. The API is kept stable for every node:
   value stays.
 * :class:`Diagnostics` -- one ``diagnostic_msgs/DiagnosticStatus`` on
   ``/diagnostics`` at 1 Hz: level, message and key/value counters.
-* :data:`PUBLISHER_QOS`, :data:`LATEST_QOS`, :data:`RELIABLE_INPUT_QOS` -- QoS profiles.
+* :data:`PUBLISHER_QOS`, :data:`LATEST_QOS`, :data:`RELIABLE_INPUT_QOS`, :data:`REFERENCE_QOS` -- QoS profiles.
 * :func:`labelled_array`, :func:`array_fields` -- the labelled ``Float64MultiArray``
   layout of ``/fjm/controller_state`` and ``/fjm/sim/true_state``.
 * :func:`make_executor`, :class:`StopSignal`, :func:`spin_until_stopped` --
@@ -125,7 +125,16 @@ LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 TIMED_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                              reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 
+#: The setpoint's ``/fjm/reference`` publisher: reliable and transient local, keep-last 1000
+#: (10 s of a 100 Hz stream). A reader matches a new writer a moment after the writer has matched
+#: it; a volatile reader loses what came in between (a probe missed the first 110 ms of a profile
+#: after the setpoint had seen it matched for 0.25 s), a transient-local one (the recorder,
+#: ``ros2 bag record``) is sent the writer's history once matched. Volatile readers still match.
+REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 #: Subscriptions where no message may be lost (``/fjm/reference``: a trajectory is sent once).
+#: Volatile, so that the controller matches any publisher (``ros2 topic pub`` too).
 RELIABLE_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.VOLATILE)
@@ -699,7 +708,8 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
 
 __all__ = [
     'JOINT_NAMES', 'LINK_JOINT', 'MOTOR_JOINT', 'joint_state_msg',
-    'PUBLISHER_QOS', 'LATEST_QOS', 'TIMED_INPUT_QOS', 'RELIABLE_INPUT_QOS', 'labelled_array', 'array_fields',
+    'PUBLISHER_QOS', 'LATEST_QOS', 'TIMED_INPUT_QOS', 'RELIABLE_INPUT_QOS', 'REFERENCE_QOS',
+    'labelled_array', 'array_fields',
     'DESCRIPTIONS', 'ParamSpec', 'validation_message', 'declare_parameters', 'unknown_overrides',
     'attach_parameter_validation', 'Diagnostics', 'polled_subscription', 'take_messages', 'make_executor',
     'set_realtime_priority', 'StopSignal', 'STOP_DEADLINE',
