@@ -7,13 +7,16 @@
  *   - SysTick is exact at a fixed 168 MHz, but its interrupts merge when QEMU runs late (measured:
  *     1.2 % of the periods lost on a quiet host, 2/3 under load) and each period restarts from when
  *     QEMU fired it, late: as the 400 Hz tick its periods stretched to 2558 us (median) beside one
- *     busy process. So it only wakes the main loop, at 4 kHz, and the tick runs at the first wake-up
- *     after it is due on TIM2's clock (below), 2500 us after the last due time (a period QEMU left
- *     out entirely is a tick left out, as a late tick on the chip); under -icount shift=0 SysTick is
- *     the instruction counter (1 ns each) over short windows, not the clock;
+ *     busy process. So it only wakes the main loop: before each WFI it is armed for the instant the
+ *     next tick is due on TIM2's clock (below), and the tick runs at the first wake-up after that,
+ *     2500 us after the last due time (a period QEMU left out entirely is a tick left out, as a late
+ *     tick on the chip). A fixed 4 kHz wake-up did the same at 0.27 of a host core for an idle QEMU,
+ *     against 0.09 at 400 Hz;
  *   - TIM2's counter is computed from QEMU's clock when read (its timer clock is 1 GHz, not the
- *     chip's, hence "its periodic interrupt runs at the wrong rate"): with PSC 999 it is the 1 MHz
- *     microsecond clock of t_us;
+ *     chip's, hence "its periodic interrupt runs at the wrong rate"; QEMU 7.2 re-arms an update
+ *     interrupt at the instant it fired, so it is used for no interrupt here): with PSC 999 it is
+ *     the 1 MHz microsecond clock of t_us; TIM5 at PSC 0 counts QEMU's ns, which under -icount
+ *     shift=0 are instructions: the cost accounting of the STATS line;
  *   - RCC, GPIO, IWDG and RTC are stubs that read 0: no clock set-up, no IWDG, the boot counter
  *     comes from the configuration block below;
  *   - USART TX interrupts never fire: TX polls TXE (bounded); RX is interrupt-driven (RXNEIE);
@@ -32,8 +35,7 @@
 
 #define CPU_HZ 168000000u
 #define STATE_PERIOD_US 2500u
-#define WAKE_HZ 4000u /* SysTick: wake-ups of the main loop, 10 per tick */
-#define SYSTICK_RELOAD (CPU_HZ / WAKE_HZ - 1u)
+#define WAKE_MAX_US 50000u /* SysTick's 24 bits hold 99 ms at 168 MHz */
 #define QEMU_TIMER_HZ 1000000000u /* QEMU's stm32f2xx timer clock (netduinoplus2) */
 #define PWM_STEPS 5000u /* TIM1 ARR + 1 at 20 kHz from 100 MHz, as on the F411 */
 #define SUPPLY_MV 12000u
@@ -56,7 +58,6 @@ typedef struct {
 static fjm_fw_t fw;
 static rig_plant_t plant;
 static fjm_extend16_t hall;
-static volatile uint32_t systick_periods;
 static uint32_t next_tick_us; /* when the next tick is due, TIM2's clock */
 static uint32_t last_tick_us;
 static float u_applied;      /* V at the motor, from the PWM duty */
@@ -66,24 +67,15 @@ static float disturbance;    /* N*m */
 static uint32_t plant_us;
 static uint32_t rig_flags;
 
-/* cost accounting, in SysTick counts (1/168 MHz) */
+/* cost accounting, in counts of TIM5 at QEMU's 1 GHz timer clock (PSC 0): ns of QEMU's clock,
+ * under -icount shift=0 instructions; 32 bits, so only windows under 4.29 s, as differences */
 static uint64_t plant_counts;
 static uint64_t isr_counts;
 static uint32_t isr_bytes;
 
-static uint64_t counts_now(void)
+static uint32_t counts_now(void)
 {
-    uint32_t p1, p2, v, pend;
-    do {
-        p1 = systick_periods;
-        v = SYSTICK_CVR;
-        pend = SCB_ICSR & SCB_ICSR_PENDSTSET;
-        p2 = systick_periods;
-    } while (p1 != p2);
-    if (pend && v > SYSTICK_RELOAD / 2u) {
-        ++p1; /* wrapped, its interrupt not yet taken (only with interrupts masked) */
-    }
-    return (uint64_t)p1 * (SYSTICK_RELOAD + 1u) + (SYSTICK_RELOAD - v);
+    return TIM_CNT(TIM5_BASE);
 }
 
 static uint32_t now_us(void)
@@ -144,7 +136,7 @@ static uint32_t tick_late(uint32_t now)
 /* ---- the virtual rig */
 static void advance_plant(uint32_t now)
 {
-    uint64_t c0 = counts_now();
+    uint32_t c0 = counts_now();
     uint32_t dt = now - plant_us;
     plant_us = now;
     if (hold) {
@@ -155,7 +147,7 @@ static void advance_plant(uint32_t now)
     }
     /* a disabled drive applies 0 V, at which the plant passes no d on (rig_plant.h) */
     rig_plant_advance(&plant, drive_enabled ? u_applied : 0.0f, disturbance, dt);
-    plant_counts += counts_now() - c0;
+    plant_counts += (uint32_t)(counts_now() - c0);
 }
 
 static int32_t read_link(void *ctx)
@@ -216,7 +208,20 @@ void USART2_IRQHandler(void);
 
 void SysTick_Handler(void)
 {
-    systick_periods = systick_periods + 1u;
+    /* only wakes the main loop (arm_wake); from the next reload on a long period, so that a short
+     * one does not fire again and again while the loop runs the tick */
+    SYSTICK_RVR = WAKE_MAX_US * (CPU_HZ / 1000000u) - 1u;
+}
+
+/* Wake the main loop from WFI in ``us`` microseconds (SysTick, re-armed before each WFI: one
+ * wake-up per tick instead of a fixed 4 kHz, which cost QEMU 0.18 of a host core). */
+static void arm_wake(uint32_t us)
+{
+    if (us > WAKE_MAX_US) {
+        us = WAKE_MAX_US;
+    }
+    SYSTICK_RVR = (us + 1u) * (CPU_HZ / 1000000u) - 1u; /* 1 us late rather than early */
+    SYSTICK_CVR = 0u; /* restarts the count from the new reload */
 }
 
 /* Whether the tick is due at ``now`` (us); moves the schedule on by a period, skipping the periods
@@ -233,18 +238,18 @@ static int tick_is_due(uint32_t now)
 
 void USART2_IRQHandler(void)
 {
-    uint64_t c0 = counts_now();
+    uint32_t c0 = counts_now();
     if (USART_SR(USART2_BASE) & FJM_BIT(USART_SR_RXNE)) {
         fjm_fw_rx_byte(&fw, (uint8_t)USART_DR(USART2_BASE));
         ++isr_bytes;
     }
-    isr_counts += counts_now() - c0;
+    isr_counts += (uint32_t)(counts_now() - c0);
 }
 
 static void print_stats(uint32_t ticks, uint64_t tick_counts, uint64_t tick_max, uint64_t poll_counts,
                         uint32_t commands)
 {
-    /* counts of 1/168 MHz -> ns; under -icount shift=0 one instruction is one ns */
+    /* TIM5 counts are ns of QEMU's clock; under -icount shift=0 one instruction is one ns */
     dbg_str("STATS");
     dbg_kv("boot_counter", fw.cfg.boot_counter);
     dbg_kv("rx_frames", fw.stats.rx_frames);
@@ -254,13 +259,13 @@ static void print_stats(uint32_t ticks, uint64_t tick_counts, uint64_t tick_max,
     dbg_kv("watchdog_trips", fw.stats.watchdog_trips);
     dbg_kv("tx_frames", fw.stats.tx_frames);
     dbg_kv("ticks", ticks);
-    dbg_kv("tick_ns_sum", tick_counts * 1000u / 168u);
-    dbg_kv("tick_ns_max", tick_max * 1000u / 168u);
-    dbg_kv("poll_ns_sum", poll_counts * 1000u / 168u);
-    dbg_kv("isr_ns_sum", isr_counts * 1000u / 168u);
+    dbg_kv("tick_ns_sum", tick_counts);
+    dbg_kv("tick_ns_max", tick_max);
+    dbg_kv("poll_ns_sum", poll_counts);
+    dbg_kv("isr_ns_sum", isr_counts);
     dbg_kv("isr_bytes", isr_bytes);
     dbg_kv("commands", commands);
-    dbg_kv("plant_ns_sum", plant_counts * 1000u / 168u);
+    dbg_kv("plant_ns_sum", plant_counts);
     dbg_kv("out_enable", fw.out_enable != 0);
     dbg_str(" out_mv=");
     dbg_i32(fw.out_enable ? fw.out_mv : 0);
@@ -298,8 +303,11 @@ int main(void)
     TIM_ARR(TIM2_BASE) = 0xFFFFFFFFu;
     TIM_EGR(TIM2_BASE) = FJM_BIT(TIM_EGR_UG);
     TIM_CR1(TIM2_BASE) = FJM_BIT(TIM_CR1_CEN);
-    SYSTICK_RVR = SYSTICK_RELOAD;
-    SYSTICK_CVR = 0u;
+    TIM_PSC(TIM5_BASE) = 0u;
+    TIM_ARR(TIM5_BASE) = 0xFFFFFFFFu;
+    TIM_EGR(TIM5_BASE) = FJM_BIT(TIM_EGR_UG);
+    TIM_CR1(TIM5_BASE) = FJM_BIT(TIM_CR1_CEN);
+    arm_wake(STATE_PERIOD_US);
     SYSTICK_CSR = SYSTICK_CSR_ENABLE | SYSTICK_CSR_TICKINT | SYSTICK_CSR_CLKSOURCE;
 
     hal.read_link_counts = read_link;
@@ -319,9 +327,10 @@ int main(void)
     dbg_str("\n");
 
     for (;;) {
-        uint64_t c0 = counts_now(), p0 = plant_counts;
+        uint32_t c0 = counts_now();
+        uint64_t p0 = plant_counts;
         fjm_fw_poll(&fw, now_us());
-        poll_counts += counts_now() - c0 - (plant_counts - p0);
+        poll_counts += (uint32_t)(counts_now() - c0) - (plant_counts - p0);
         if (fw.stats.rx_frames != last_rx) {
             /* several may land in one poll: count by the host's seq (+1 each), not by polls */
             commands += (uint16_t)(fw.last_cmd_seq - last_seq);
@@ -344,9 +353,8 @@ int main(void)
             c0 = counts_now();
             p0 = plant_counts;
             fjm_fw_tick(&fw, now);
-            dt = counts_now() - c0;
-            /* without -icount a merged SysTick period can make the window negative: not counted */
-            dt = dt > plant_counts - p0 && dt < CPU_HZ ? dt - (plant_counts - p0) : 0u;
+            dt = (uint32_t)(counts_now() - c0);
+            dt = dt > plant_counts - p0 ? dt - (plant_counts - p0) : 0u;
             tick_counts += dt;
             if (dt > tick_max) tick_max = dt;
             last_tick_us = now;
@@ -355,8 +363,12 @@ int main(void)
             }
         }
         fjm_irq_disable();
-        if ((int32_t)(now_us() - next_tick_us) < 0 && fw.rx_head == fw.rx_tail) {
-            fjm_wfi(); /* wakes on a pending interrupt even while masked */
+        {
+            int32_t until_tick = (int32_t)(next_tick_us - now_us());
+            if (until_tick > 0 && fw.rx_head == fw.rx_tail) {
+                arm_wake((uint32_t)until_tick);
+                fjm_wfi(); /* wakes on a pending interrupt even while masked */
+            }
         }
         fjm_irq_enable();
     }
