@@ -60,7 +60,9 @@ def _run(workdir: Path, emu_args, rx_log: bool = True) -> dict:
         events = [line for line in emu.lines if line.startswith('EVENT')]
     res = {'rc': proc.returncode, 'stdout': stdout, 'tx': tx, 'emu': stats, 'out': out, 'events': events}
     metrics = out / 'report' / 'metrics.json'
-    res['seg'] = json.loads(metrics.read_text())['segments'][0] if metrics.is_file() else None
+    # no segment when the run ended before its first move was over (e.g. a fault at the start)
+    segments = json.loads(metrics.read_text())['segments'] if metrics.is_file() else []
+    res['seg'] = segments[0] if segments else None
     msgs: dict = {}
     if (out / 'bag' / 'metadata.yaml').is_file():
         with AnyReader([out / 'bag'], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
