@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -290,7 +291,25 @@ def ticks_before_fault(rec: 'Recording', n: int = 12) -> str:
         return ''
     keys = ('period', 'sample_age', 'x2_hat', 'x4_hat', 'u_unsat', 'error', 'fault')
     rows = [' '.join(f'{key} {m.data[f.index(key)]:.4g}' for key in keys) for _, _, m in items[max(0, k - n):k + 1]]
-    return 'ticks up to the first fault:\n' + '\n'.join(rows)
+    return 'ticks up to the first fault:\n' + '\n'.join(rows) + '\n' + _before_fault_summary(items, k, f)
+
+
+def _before_fault_summary(items, k: int, f: list, window: float = 2.0) -> str:
+    """How the loop ran in the ``window`` s (receipt time) before tick ``k``: did starvation come
+    first (old samples, long periods), and when did the law leave the drive's range."""
+    t_fault = items[k][1]
+    before = [(t, m.data) for _, t, m in items[:k] if t >= t_fault - window]
+    if not before:
+        return ''
+    age = np.array([d[f.index('sample_age')] for _, d in before])
+    period = np.array([d[f.index('period')] for _, d in before])
+    u = np.array([d[f.index('u_unsat')] for _, d in before])
+    over = np.flatnonzero(np.abs(u) > 12.0)
+    first_over = f'{before[over[0]][0] - t_fault:.3f} s' if len(over) else 'never'
+    return (f'the {window:g} s before it: {len(before)} ticks, sample_age p50 {np.median(age) * 1e3:.2f} / max '
+            f'{age.max() * 1e3:.1f} ms ({int((age > 0.010).sum())} over 10 ms), period max {period.max() * 1e3:.1f} ms '
+            f'({int((period > 0.010).sum())} over 10 ms); |u_unsat| first over 12 V at {first_over}, '
+            f'{len(over)} ticks over')
 
 
 def dump_recordings(path: 'str | Path', **recordings: 'Recording') -> Path:
