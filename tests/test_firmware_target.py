@@ -427,10 +427,9 @@ PO_ANY_CLEAN = 2 * PO_MAX
 
 @needs_qemu
 @pytest.mark.skipif(os.environ.get('FJM_QEMU_CASE1') != '1',
-                    reason='opt in with FJM_QEMU_CASE1=1: on this 2-core machine the real-time processes of the test '
-                           '(QEMU, controller, bridge, relay: about 1.9 cores) leave the others so little CPU that '
-                           'a setpoint took 43 s to start and the controller latched a limit fault in runs the '
-                           'judge found undisturbed (fjm_bridge/README.md, "Case 1 through QEMU")')
+                    reason='opt in with FJM_QEMU_CASE1=1: on a 2-core machine the loop can starve with no judge '
+                           'seeing it (beside one busy process: commands every 2-4 ticks from the first move, a '
+                           'limit fault; 1 of 20 tests on 21 Dec) (fjm_bridge/README.md, "Case 1 through QEMU")')
 def test_case1_runs_through_qemu_and_serial_bridge_within_the_sim_floors(tmp_path, built):
     """Case 1 through QEMU and serial_bridge meets the sim's floors.
 
