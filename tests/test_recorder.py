@@ -247,6 +247,45 @@ def test_a_latched_publisher_is_recorded_from_its_first_message_and_each_message
     assert sorted(values) == [float(k) for k in range(n)], log
 
 
+def test_a_volatile_publisher_that_came_and_went_leaves_each_latched_message_once(tmp_path, node):
+    """A volatile publisher joining a latched topic makes the recorder's reader volatile; once it
+    is gone the reader must not ask for the latched history again, which it has written already."""
+    from fjm_description.ros_common import REFERENCE_QOS
+    from rclpy.qos import QoSProfile
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    def msg(value):
+        return JointTrajectory(joint_names=['link_joint'], points=[JointTrajectoryPoint(positions=[float(value)])])
+
+    latched = node.create_publisher(JointTrajectory, '/fjm/reference', REFERENCE_QOS)
+    for k in range(50):
+        latched.publish(msg(k))
+    bag = tmp_path / 'bag'
+    proc = _start_recorder(bag, '--topics', '/fjm/reference')
+    try:
+        _wait_subscribed(node, proc, ['/fjm/reference'])
+        _spin(node, 1.5)     # the reader made transient local, the history written
+        volatile = node.create_publisher(JointTrajectory, '/fjm/reference', QoSProfile(depth=10))
+        end = time.monotonic() + 30   # until the recorder's reader matches it (made volatile)
+        while volatile.get_subscription_count() == 0 and time.monotonic() < end:
+            _spin(node, 0.1)
+        node.destroy_publisher(volatile)
+        _spin(node, 1.5)     # graph checks with only the latched publisher again
+        for k in range(50, 60):
+            latched.publish(msg(k))
+            _spin(node, 0.01)
+        _spin(node, 1.0)
+        os.kill(proc.pid, signal.SIGINT)
+        rc = proc.wait(15)
+        log = proc.stdout.read().decode(errors='replace')
+    finally:
+        _reap(proc)
+    assert rc == 0, log
+    values = [m.points[0].positions[0] for m in _read(bag)['/fjm/reference']]
+    assert 'reader made volatile' in log, log
+    assert sorted(values) == [float(k) for k in range(60)], log
+
+
 def test_existing_output_is_not_overwritten(tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()

@@ -121,6 +121,7 @@ class _Topic:
     callback: Any = None
     best_effort: bool = False
     latched: bool = False     # the reader is transient local
+    replayed_once: bool = False   # it was: a second replay would repeat what the first wrote
     count: int = 0
     warned: set = field(default_factory=set)
     # raw messages written from the volatile reader (its first QUEUE_DEPTH), and after the switch
@@ -257,6 +258,7 @@ class BagRecorder:
         topic.callback = callback
         topic.best_effort = best_effort
         topic.latched = transient_local
+        topic.replayed_once |= transient_local
         if transient_local or best_effort:
             topic.seen = None   # nothing will replay what this reader writes
         self.generation += 1
@@ -268,7 +270,8 @@ class BagRecorder:
         and transient local (the setpoint's ``/fjm/reference``), the volatile reader is remade
         transient local, so that the bag gets what the publisher sent before this reader's side
         of the match, each message once; a volatile publisher joining them makes it volatile
-        again (a transient-local reader does not match it).
+        again (a transient-local reader does not match it), and it stays so: a second replay of
+        the history would write again what the first one did.
         """
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
         for topic in self.topics.values():
@@ -296,7 +299,7 @@ class BagRecorder:
             elif best_effort and not topic.best_effort:
                 self.node.get_logger().info(f'{topic.name}: best-effort publisher seen, reader made best effort')
                 self._subscribe(topic, True)
-            elif latched and not best_effort and not topic.latched and topic.count < QUEUE_DEPTH:
+            elif latched and not best_effort and not topic.replayed_once and topic.count < QUEUE_DEPTH:
                 self.node.get_logger().info(f'{topic.name}: transient-local publishers only, reader made transient '
                                             f'local ({topic.count} messages written before)')
                 self._subscribe(topic, False, True)
