@@ -169,6 +169,17 @@ def test_duration_and_a_topic_outside_the_contract(tmp_path, node):
     assert meta['custom_data'] == {'fjm.scenario': 'test'}
 
 
+def _interrupt(proc: subprocess.Popen) -> tuple[int, str]:
+    """SIGINT the recorder; its exit status and output."""
+    os.kill(proc.pid, signal.SIGINT)
+    rc = proc.wait(15)
+    return rc, proc.stdout.read().decode(errors='replace')
+
+
+def _reference_positions(bag: Path) -> list[float]:
+    return [m.points[0].positions[0] for m in _read(bag)['/fjm/reference']]
+
+
 def _written_through_upgrade(before: list[bytes], replay: list[bytes]) -> list[bytes]:
     """What the recorder writes of a topic: ``before`` from its volatile reader, then ``replay``
     from the transient-local reader that replaces it (the writer's history, then new messages)."""
@@ -237,13 +248,11 @@ def test_a_latched_publisher_is_recorded_from_its_first_message_and_each_message
             assert proc.poll() is None, proc.stdout.read().decode(errors='replace')
             _spin(node, 0.1)
         _spin(node, 0.5)   # a duplicate written late would come now
-        os.kill(proc.pid, signal.SIGINT)
-        rc = proc.wait(15)
-        log = proc.stdout.read().decode(errors='replace')
+        rc, log = _interrupt(proc)
     finally:
         _reap(proc)
     assert rc == 0, log
-    values = [m.points[0].positions[0] for m in _read(bag)['/fjm/reference']]
+    values = _reference_positions(bag)
     assert sorted(values) == [float(k) for k in range(n)], log
 
 
@@ -275,13 +284,11 @@ def test_a_volatile_publisher_that_came_and_went_leaves_each_latched_message_onc
             latched.publish(msg(k))
             _spin(node, 0.01)
         _spin(node, 1.0)
-        os.kill(proc.pid, signal.SIGINT)
-        rc = proc.wait(15)
-        log = proc.stdout.read().decode(errors='replace')
+        rc, log = _interrupt(proc)
     finally:
         _reap(proc)
     assert rc == 0, log
-    values = [m.points[0].positions[0] for m in _read(bag)['/fjm/reference']]
+    values = _reference_positions(bag)
     assert 'reader made volatile' in log, log
     assert sorted(values) == [float(k) for k in range(60)], log
 
