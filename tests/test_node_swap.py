@@ -1,8 +1,9 @@
 """Swap: the controller closes the loop unchanged when /joint_states comes from another publisher.
 
-This is the seam the hardware bridge uses. Here the test itself is the plant: its probe
-node integrates fjm_sim.plant.Plant in real time with the latest /fjm/motor_voltage and
-publishes encoder JointStates at 400 Hz; no sim node runs.
+This is the seam the hardware bridge uses. In the first test the test itself is the plant: its
+probe node integrates fjm_sim.plant.Plant in real time with the latest /fjm/motor_voltage and
+publishes encoder JointStates at 400 Hz; no sim node runs. The stream test, about the reference,
+runs on the sim node.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ pytest_plugins = ('nodeproc',)   # the `procs` fixture: node processes, always r
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from fjm_description.config import load_plant_config  # noqa: E402
 from fjm_controller.loop import ControlLoop  # noqa: E402
-from fjm_description.ros_common import (TIMED_INPUT_QOS, joint_state_msg, polled_subscription,  # noqa: E402
-                                        take_messages)
+from fjm_description.ros_common import (LINK_JOINT, TIMED_INPUT_QOS, joint_state_msg,  # noqa: E402
+                                        polled_subscription, take_messages)
 from fjm_sim.command_clock import CommandTimeline  # noqa: E402
 from fjm_sim.encoder import Encoder  # noqa: E402
 from fjm_sim.plant import Plant  # noqa: E402
@@ -176,13 +177,17 @@ def _driving(samples, settle=0.6):
 
 
 def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(procs):
+    # The plant is the sim node, not this process: the test is about the reference, and a plant
+    # integrated here ran away when this (normal-priority) process was starved (a joint-limit
+    # fault in a quiet CI run of e3917bc, sample ages up to 8.4 ms in the last ticks)
     from std_msgs.msg import Float64MultiArray
+    procs.start('sim', params_files=[CONFIG / 'plant.yaml'])
     procs.start('synergetic', params_files=[CONFIG / 'plant.yaml', CONFIG / 'synergetic.yaml'],
                 params={'stale_timeout': 0.25})
     with Probe('ref_probe') as probe:
-        plant = ProbePlant(probe)
+        js = probe.subscribe('/joint_states', JointState)
         state = probe.subscribe('/fjm/controller_state', Float64MultiArray)
-        procs.wait_for(lambda: plant.voltages > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
+        procs.wait_for(lambda: len(state) > 20 and probe.count_subscribers('/fjm/reference') > 0, 60,
                        'the controller')
         wait_until_driving(probe, state)
         # one point with a velocity: a stream sample, held and extrapolated as p + v tau
@@ -200,8 +205,8 @@ def test_streamed_samples_are_extrapolated_and_several_points_are_a_trajectory(p
         t_traj_ros = probe.node.get_clock().now().nanoseconds * 1e-9
         time.sleep(2.2)
         traj = _driving(_ticks(state, t_traj_ros))
-        with plant.lock:
-            x1 = plant.history[-1][1]
+        last_js = js.last()
+        x1 = last_js.position[list(last_js.name).index(LINK_JOINT)]
         skip_if_stalled(item for item in state.snapshot() if item[1] >= t_sent)
         fault = ticks_before_fault(state)
     # after the shaper's merge the reference is the stream extrapolated at 0.2 rad/s: between two
