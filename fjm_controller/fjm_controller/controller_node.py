@@ -176,6 +176,15 @@ CONTROLLER_PARAMETERS = {
 
 _NS = 1e-9
 
+#: Periods after a stall of this node during which a tick waits for the newest sample while the one
+#: it has is stamped over two periods ago. The samples that queued up in DDS meanwhile come in after
+#: the late tick, oldest first. A step on the oldest, over the stall's wall time (over the sample
+#: clock's max_skew), put the observer ~45 ms ahead of the link and the reference on the wall clock:
+#: case 1 with the controller frozen 44-45 ms, 50 ms into the move, overshot 237-279 % and latched a
+#: motor over-speed: 2 of 23 freezes of 30-49 ms (10 of them 50 ms in), and none of 33 of 40-50 ms
+#: (40-60 ms in) since. The newest sample spans the stall.
+CATCH_UP_PERIODS = 4
+
 
 def _extra_check(p) -> str:
     if p.name == 'estimator.kind' and p.value == 'exact':
@@ -250,6 +259,7 @@ class SynergeticNode(Node):
         self._rx_stepped = None     # receipt time of the sample the last step used
         self._holding = False
         self._held_since = None     # first tick held for the newest sample (monotonic ns)
+        self._catch_up_until = 0    # monotonic ns: after a stall of this node, until when a backlog is waited out
         self._stepped = False
         self._last_step_ns = 0
         self._period_max = 0.0
@@ -385,7 +395,10 @@ class SynergeticNode(Node):
         self.samples += 1
         if self._rephase_wanted and self.params['phase_lock']:
             self._rephase()
-        if self._holding and not self._behind(stamp):
+        behind = self._behind(stamp)
+        if not behind:
+            self._catch_up_until = 0
+        if self._holding and not behind:
             self._holding = False
             self._tick(triggered=True)
 
@@ -610,6 +623,8 @@ class SynergeticNode(Node):
             # may still be queued behind this tick, so the time it slept does not count
             # against the publisher
             self._slept_ns += now - self._prev_tick_ns - self._period_ns
+            # what queued up meanwhile comes in after this tick, oldest first (CATCH_UP)
+            self._catch_up_until = now + CATCH_UP_PERIODS * self._period_ns
         if self.enabled:
             if (now - rx - self._slept_ns) * _NS > stale_timeout:
                 self._on_fault('stale_joint_states', now, dt)
@@ -636,7 +651,8 @@ class SynergeticNode(Node):
             self._holding = False
             self._publish_idle(dt, now)
             return
-        stalled = self._slept_ns and now - rx > 2 * self._period_ns
+        stalled = (self._slept_ns and now - rx > 2 * self._period_ns) or \
+            (now < self._catch_up_until and self._behind(self._stamp))
         late = rx == self._rx_stepped       # no sample since the last step
         if late and not stalled and not triggered and now - self._last_step_ns < self._period_ns // 2:
             # this period's step ran already, when its late sample arrived; the next sample
