@@ -88,7 +88,10 @@ Time during which this node itself did not run (a tick later than two periods) d
 count against the publisher's freshness: after a stall of the whole machine the queued
 samples arrive right after the tick. When a tick finds that it stalled since the newest
 sample arrived, it holds the output for that tick instead of feeding the old angles to the
-estimator as if they were current (``held_ticks`` on ``/diagnostics``). A tick that finds
+estimator as if they were current (``held_ticks`` on ``/diagnostics``). So does a tick, in the
+``CATCH_UP_PERIODS`` after such a stall, whose newest sample is stamped more than two periods
+ago: the first of the queued samples can come in before the late tick, the rest after it, and the
+step waits for the newest (which spans the stall). A tick that finds
 no sample newer than the one its last step used (the publisher a little late) is held the
 same way, and runs when that sample arrives; if none arrives by the next tick, the
 estimator predicts over the missing sample instead of correcting with the old angles
