@@ -114,6 +114,11 @@ def test_after_a_stall_the_first_step_takes_the_newest_sample_of_the_backlog(nod
     assert k >= 236, f'stepped on sample {k} (link at {y1:.3f} rad), taken {(237 - k) * 2.5:.1f} ms before the newest'
     assert dt == pytest.approx((k - 219) * PERIOD_NS * 1e-9, abs=1e-6)
     assert n.enabled and not n.fault
+    # and the steady stream after it is stepped on at every tick again, none held
+    steps.clear()
+    held = n.held_ticks
+    _run_steady(n, clock, 239, 260, moving)
+    assert len(steps) == 21 and n.held_ticks == held, (len(steps), n.held_ticks - held)
 
 
 def test_a_publisher_always_a_few_periods_late_is_not_waited_for_after_a_stall(node):

@@ -626,8 +626,8 @@ class SynergeticNode(Node):
             # may still be queued behind this tick, so the time it slept does not count
             # against the publisher
             self._slept_ns += now - self._prev_tick_ns - self._period_ns
-            # what queued up meanwhile comes in after this tick, oldest first (CATCH_UP)
-            self._catch_up_until = now + CATCH_UP_PERIODS * self._period_ns
+            if not triggered:   # what queued up meanwhile comes in after this tick, oldest first
+                self._catch_up_until = now + CATCH_UP_PERIODS * self._period_ns
         if self.enabled:
             if (now - rx - self._slept_ns) * _NS > stale_timeout:
                 self._on_fault('stale_joint_states', now, dt)
