@@ -77,14 +77,18 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
         skip_if_stalled(state)
         assert ok
         ctl.kill()
-        t_kill = time.monotonic()
+        t_kill, t_kill_wall = time.monotonic(), time.time()
         # the unpowered motor gets no disturbance: the link only sways under gravity, within
         # the URDF limits (before, d = 50 N*m spun it away at hundreds of rad/s)
         assert probe.wait_for(lambda: len(true.since(t_kill + 0.5)) > 600, timeout=30)   # 1.5 s at 400 Hz
         assert sim.alive()
         js_items, true_items, st_items = js.snapshot(), true.snapshot(), state.snapshot()
     i_x1, i_x2, i_d = fields.index('x1'), fields.index('x2'), fields.index('d')
-    late = [m.data for _, t, m in true_items if t > t_kill + 0.5]
+    # 0.5 s after the kill on the sim's own clock, not by when this process received the samples
+    # (a held-up probe receives samples of before the kill late; in CI on 22 Dec a sample received
+    # 0.5 s after the kill still had a voltage, and which of the two it was is not known)
+    s_kill = t_kill_wall - _sim_clock_offset(js_items, true_items)
+    late = [m.data for _, _, m in true_items if m.data[0] > s_kill + 0.5]
     assert late and all(abs(x[i_x1]) < 6.2832 and abs(x[i_x2]) < 30.0 for x in late)
     assert all(x[i_d] == 0.0 and x[i_u] == 0.0 for x in late)
     skip_if_stalled(st_items)
