@@ -86,7 +86,8 @@ def test_sim_applies_zero_volts_once_the_controller_is_killed(procs):
     i_x1, i_x2, i_d = fields.index('x1'), fields.index('x2'), fields.index('d')
     # 0.5 s after the kill on the sim's own clock, not by when this process received the samples
     # (a held-up probe receives samples of before the kill late; in CI on 22 Dec a sample received
-    # 0.5 s after the kill still had a voltage, and which of the two it was is not known)
+    # 0.5 s after the kill still had a voltage: one of before the kill received late, or the sim
+    # still driving, is not known)
     s_kill = t_kill_wall - _sim_clock_offset(js_items, true_items)
     late = [m.data for _, _, m in true_items if m.data[0] > s_kill + 0.5]
     assert late and all(abs(x[i_x1]) < 6.2832 and abs(x[i_x2]) < 30.0 for x in late)
