@@ -19,11 +19,13 @@ import pytest
 pytest.importorskip('rclpy')
 
 import rclpy  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
 from fjm_controller import controller_node  # noqa: E402
 from fjm_description.ros_common import joint_state_msg  # noqa: E402
 from nodeproc import CONFIG  # noqa: E402
 
 PERIOD_NS = 2_500_000
+T0 = 10 ** 12                       # ns: the monotonic clock at sample 0
 WALL0 = 1.8e9                       # s: the wall clock (stamps) at monotonic 0
 
 
@@ -31,19 +33,13 @@ class FakeTime:
     """``time`` for the node module: monotonic and wall clock moved by the test only."""
 
     def __init__(self):
-        self.ns = 10 ** 12
+        self.ns = T0
 
     def monotonic_ns(self) -> int:
         return self.ns
 
     def time(self) -> float:
         return WALL0 + self.ns * 1e-9
-
-    def time_ns(self) -> int:
-        return int(self.time() * 1e9)
-
-    def perf_counter(self) -> float:
-        return self.ns * 1e-9
 
 
 @pytest.fixture
@@ -69,11 +65,10 @@ def node(monkeypatch):
         rclpy.shutdown(context=ctx)
 
 
-def _sample(n, clock, k: int, link: float, age_ns: int = 300_000) -> None:
+def _sample(n, k: int, link: float, age_ns: int = 300_000) -> None:
     """Sample number ``k``, stamped ``age_ns`` before k periods (its receipt in the steady runs), received now."""
-    taken = k * PERIOD_NS + 10 ** 12 - age_ns
+    taken = k * PERIOD_NS + T0 - age_ns
     stamp = WALL0 + taken * 1e-9
-    from builtin_interfaces.msg import Time
     t = Time(sec=int(stamp), nanosec=int(round((stamp - int(stamp)) * 1e9)))
     n._on_joint_state(joint_state_msg(t, link, link, 0.0, 0.0))
 
@@ -81,8 +76,8 @@ def _sample(n, clock, k: int, link: float, age_ns: int = 300_000) -> None:
 def _run_steady(n, clock, k0: int, k1: int, link=lambda k: 0.0, age_ns: int = 300_000) -> None:
     """Samples k0..k1-1 at 400 Hz, each received ``age_ns`` after it was taken, and a tick 0.25 ms after each."""
     for k in range(k0, k1):
-        clock.ns = 10 ** 12 + k * PERIOD_NS
-        _sample(n, clock, k, link(k), age_ns)
+        clock.ns = T0 + k * PERIOD_NS
+        _sample(n, k, link(k), age_ns)
         clock.ns += 250_000
         n._tick()
 
@@ -96,15 +91,15 @@ def test_after_a_stall_the_first_step_takes_the_newest_sample_of_the_backlog(nod
     # the controller is stopped 45 ms right after the tick of sample 219; samples 220..237 are
     # taken meanwhile and queue up. It resumes: the first of them is taken in, then the late tick
     # runs, then the rest of the backlog, 20 us apart
-    resume = 10 ** 12 + 219 * PERIOD_NS + 250_000 + 45_000_000
+    resume = T0 + 219 * PERIOD_NS + 250_000 + 45_000_000
     clock.ns = resume
-    _sample(n, clock, 220, moving(220))
+    _sample(n, 220, moving(220))
     clock.ns += 20_000
     n._tick()
     for k in range(221, 238):
         clock.ns += 20_000
-        _sample(n, clock, k, moving(k))
-    clock.ns = 10 ** 12 + 238 * PERIOD_NS + 250_000
+        _sample(n, k, moving(k))
+    clock.ns = T0 + 238 * PERIOD_NS + 250_000
     n._tick()
     assert steps, 'no step after the stall'
     _, y1, dt = steps[0]
@@ -128,11 +123,11 @@ def test_a_publisher_always_a_few_periods_late_is_not_waited_for_after_a_stall(n
     late = 4 * PERIOD_NS
     _run_steady(n, clock, 0, 200, age_ns=late)
     assert n.enabled
-    clock.ns = 10 ** 12 + 199 * PERIOD_NS + 250_000 + 30_000_000    # a 30 ms stall
+    clock.ns = T0 + 199 * PERIOD_NS + 250_000 + 30_000_000    # a 30 ms stall
     n._tick()
     steps.clear()
     _run_steady(n, clock, 212, 300, age_ns=late)
-    stepped = {round((ns - 10 ** 12 - 250_000) / PERIOD_NS) for ns, _, _ in steps}
+    stepped = {round((ns - T0 - 250_000) / PERIOD_NS) for ns, _, _ in steps}
     missing = sorted(set(range(212, 300)) - stepped)
     assert len(missing) <= controller_node.CATCH_UP_PERIODS + 1, f'{len(missing)} ticks without a step: {missing}'
     assert all(math.isfinite(dt) and dt < 0.05 for _, _, dt in steps)
