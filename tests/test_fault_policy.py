@@ -179,6 +179,23 @@ def test_a_reference_beyond_the_soft_limits_is_clamped_and_counted():
     assert loop.reference_clamps == ticks
 
 
+def test_a_merge_from_a_link_moving_towards_the_soft_limit_does_not_take_the_reference_past_it():
+    """After a stall the shaper merges from the link's state: at 2 rad/s, 0.1 rad short of the
+    limit, the merge onto the clamped reference overshoots it (by 2 nrad once, in a node test);
+    the reference the law follows stays within the soft limits all the same."""
+    loop = _loop()
+    soft = load_limits().link.soft_upper
+    loop.reset(soft - 0.1, soft - 0.1)
+    loop.shaper.restart(ReferenceSample(soft - 0.1, 2.0))
+    refs = []
+    for _ in range(400):
+        out = loop.step(soft - 0.1, soft - 0.1, ReferenceSample(100.0), DT)
+        assert out.fault == ''
+        refs.append(out.reference.position)
+    assert max(refs) <= soft, max(refs) - soft
+    assert max(refs) == soft         # the merge did reach the limit, and was held there
+
+
 @pytest.mark.parametrize('y1, y3', [(6.15, 6.15), (-6.2, -6.2), (0.0, 6.2)])
 def test_a_measured_angle_beyond_the_limits_plus_the_margin_is_a_limit_fault(y1, y3):
     loop = _loop()

@@ -195,7 +195,9 @@ try:
         time.sleep(float(sys.argv[3]))
         now = time.time_ns()
         if now - prev > threshold:
-            print(prev, now, flush=True)
+            # one write per line: a SIGINT in the middle of print() left half a line
+            sys.stdout.write(f'{prev} {now}\n')
+            sys.stdout.flush()
         prev = now
 except (KeyboardInterrupt, BrokenPipeError):
     pass
@@ -216,6 +218,73 @@ def _cpu_times() -> list:
     except OSError:
         return []
     return [int(x) for x in fields[1:9]] if fields and fields[0] == 'cpu' and len(fields) >= 9 else []
+
+
+def steal_share(cpu0: list, cpu1: list) -> float:
+    """The share of all CPUs' time the hypervisor took between two :func:`_cpu_times` readings.
+
+    0.0 where the kernel does not count steal (an empty reading, or no time between them).
+    """
+    if not cpu0 or not cpu1:
+        return 0.0
+    d = [b - a for a, b in zip(cpu0, cpu1)]
+    # user nice system idle iowait irq softirq steal (guest time is inside user already)
+    return d[7] / sum(d) if sum(d) > 0 else 0.0
+
+
+class StealMeter:
+    """``/proc/stat``'s steal since the meter was made or :meth:`reset` (a share of all CPUs' time)."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self._cpu0 = _cpu_times()
+
+    def share(self) -> float:
+        return steal_share(self._cpu0, _cpu_times())
+
+
+def wait_for_calm(window: float = 5.0, limit: float = 180.0, threshold: float = STEAL_DISTURBS) -> tuple:
+    """Wait until the hypervisor took less than ``threshold`` of a ``window``-s stretch, at most ``limit`` s.
+
+    A spell in which it takes 15-40 % of the CPU time lasts minutes here. An idle VM asks for no
+    CPU and so has none stolen: each stretch is measured with a busy process on every CPU (our
+    own, ended by PID). Returns ``(calm, waited)``: whether the last stretch was calm, and the s
+    waited (a multiple of ``window``).
+    """
+    waited = 0.0
+    while True:
+        meter = StealMeter()
+        busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass'], stdin=subprocess.DEVNULL,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                for _ in range(os.cpu_count() or 1)]
+        try:
+            time.sleep(window)
+            share = meter.share()
+        finally:
+            for proc in busy:
+                proc.kill()
+                proc.wait()
+        waited += window
+        if share < threshold:
+            return True, waited
+        if waited >= limit:
+            return False, waited
+
+
+def parse_freezes(out: str) -> list:
+    """The ``(start, end)`` CLOCK_REALTIME s of the monitor loop's output lines (``start_ns end_ns``).
+
+    A line cut short (the loop stopped, or was killed, while it wrote: no newline yet) is no
+    freeze it measured: it is left out, and so is any line that is not two increasing integers.
+    """
+    freezes = []
+    for line in out.split('\n')[:-1]:       # the last piece has no newline: cut short, or ''
+        fields = line.split()
+        if len(fields) == 2 and all(f.isdigit() for f in fields) and int(fields[0]) < int(fields[1]):
+            freezes.append((int(fields[0]) * 1e-9, int(fields[1]) * 1e-9))
+    return freezes
 
 
 class FreezeMonitor:
@@ -253,20 +322,14 @@ class FreezeMonitor:
         return self
 
     def __exit__(self, *exc) -> None:
-        cpu1 = _cpu_times()
-        if self._cpu0 and cpu1:
-            d = [b - a for a, b in zip(self._cpu0, cpu1)]
-            # user nice system idle iowait irq softirq steal (guest time is inside user already)
-            self.steal = d[7] / sum(d[:8]) if sum(d[:8]) > 0 else 0.0
+        self.steal = steal_share(self._cpu0, _cpu_times())
         self.proc.send_signal(signal.SIGINT)     # our own child, by PID
         try:
             out, _ = self.proc.communicate(timeout=5.0)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             out, _ = self.proc.communicate()
-        for line in out.splitlines():
-            a, b = line.split()
-            self.freezes.append((int(a) * 1e-9, int(b) * 1e-9))
+        self.freezes.extend(parse_freezes(out))
 
     def longest(self, t0: float = float('-inf'), t1: float = float('inf')) -> float:
         """Longest freeze overlapping [t0, t1] (realtime s), s."""

@@ -60,8 +60,9 @@ class ControlLoop:
     pid : PID gains for ``controller='pid'``
     lqr : LQR weights for ``controller='lqr'`` (baseline, fjm_controller.lqr)
     estimator : overrides ``gains.estimator`` ('kalman' | 'levant' | 'difference' | 'exact')
-    limits : joint limits (:func:`fjm_description.limits.load_limits`); None: none. References are
-        clamped to the soft range (:attr:`reference_clamps` counts the ticks); measured angles
+    limits : joint limits (:func:`fjm_description.limits.load_limits`); None: none. References, and
+        the shaped reference the law follows, are clamped to the soft range (:attr:`reference_clamps`
+        counts the ticks); measured angles
         beyond it by more than ``limit_margin`` (rad), estimated speeds over the velocity limit,
         or an estimated state from which the coasting plant would pass it
         (:class:`fjm_sim.coasting.DriveOffEnvelope`), are a ``limit`` fault
@@ -285,10 +286,11 @@ class ControlLoop:
         if not ref.is_finite():
             return self._fault('nan_reference')
         lim = self.limits
+        clamped = False
         if lim is not None:
             held = lim.link.clamp(ref[0])
             if held != ref[0]:             # a setpoint beyond the soft limits: hold at the limit
-                self.reference_clamps += 1
+                clamped = True
                 ref = ReferenceSample(held)
         if isinstance(self.estimator, ExactState) and exact_state is not None:
             if not all(math.isfinite(v) for v in exact_state):
@@ -326,6 +328,12 @@ class ControlLoop:
             self._stalled = False
             self._rejoin(x)
         shaped = self.shaper.update(ref, self._t_ref)
+        if lim is not None and lim.link.clamp(shaped[0]) != shaped[0]:
+            # a merge from a link moving towards a limit overshoots the (clamped) setpoint on its
+            # way (0.17 rad past 5.9 rad from 2 rad/s, 0.1 rad short): the law is held at the limit
+            clamped = True
+            shaped = ReferenceSample(lim.link.clamp(shaped[0]))
+        self.reference_clamps += clamped
         # integrators (d_hat, the PID's) advance by at most 4 periods after a stall: the law's
         # state was not in the loop meanwhile
         dt_int = min(dt, 4.0 * self.gains.control_period)
