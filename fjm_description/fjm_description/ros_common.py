@@ -676,6 +676,7 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
         return said
 
     stop.last_words = last_words
+    executor = None
     try:
         for make_node, on_stop in makers:
             nodes.append((make_node(), on_stop))
@@ -699,6 +700,13 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
         return 0
     finally:
         stop.say_last_words()
+        if executor is not None:
+            # the executor lets go of every entity while the nodes and the context still exist. Left
+            # to its destructor, the release came after rclpy's shutdown, as the function returned:
+            # a sim hung there once, in EventHandler.__exit__ holding the GIL, until faulthandler's
+            # exit 1 (a fresh-clone CI run, 22 Dec)
+            stop.phase = 'executor shutdown'
+            executor.shutdown(1.0)
         for node, _ in reversed(nodes):
             stop.phase = f'{node.get_name()}: destroy_node'
             node.destroy_node()
