@@ -49,6 +49,7 @@ STUCK_NODE = textwrap.dedent('''
         def destroy_node(self):
             if HOW == 'teardown':
                 hang_for_good()
+            print(f'destroyed with the executor holding {len(self.executor.get_nodes())} node(s)', flush=True)
             super().destroy_node()
 
     def last_words(node):
@@ -91,3 +92,16 @@ def test_a_node_hung_in_its_stop_exits_by_itself_and_says_where(procs, tmp_path,
     assert ('said the last words from the watch thread' in log) == (how == 'callback'), log
     assert 'hang_for_good' in log, log                # every thread's traceback, the hung one included
     assert ('last words out' in log) == (status == 0), log
+
+
+def test_a_stopped_node_is_destroyed_after_its_executor_let_go_of_it(procs, tmp_path):
+    """The executor shuts down first, while the node and the context exist. Left to the executor's
+    destructor, after rclpy's shutdown, its release of the entities hung a sim once (4 s, holding
+    the GIL, exit 1)."""
+    script = tmp_path / 'stuck_node.py'
+    script.write_text(STUCK_NODE)
+    node = procs.start([sys.executable, str(script), 'none'], name='stop-order')
+    assert _wait_for_text(node, 'ready', 60.0), node.log()
+    node.proc.send_signal(signal.SIGINT)
+    assert node.proc.wait(timeout=10 * STOP_DEADLINE) == 0, node.log()
+    assert 'destroyed with the executor holding 0 node(s)' in node.log(), node.log()
