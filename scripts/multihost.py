@@ -60,6 +60,8 @@ import threading
 import time
 from pathlib import Path
 
+from fjm_description.dds_env import use_loopback_profile
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 CONFIG = REPO / 'fjm_description' / 'config'
@@ -534,6 +536,7 @@ def run(a) -> dict:
         base.update({'ROS_DOMAIN_ID': str(a.domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                      'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4', 'PYTHONUNBUFFERED': '1'})
         base.pop('ROS_STATIC_PEERS', None)
+        use_loopback_profile(base)     # SUBNET: takes the loopback-only profile out, if inherited
         if a.socket_buffer:
             # the kernel's default 208 KiB receive buffer holds ~0.1 s of what the log host receives:
             # a recorder that a loaded machine holds up for longer loses datagrams (RcvbufErrors)

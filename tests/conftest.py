@@ -23,6 +23,7 @@ import tempfile
 
 import pytest
 from fjm_bridge.testing import STEAL_DISTURBS, StealMeter, wait_for_calm
+from fjm_description.dds_env import use_loopback_profile
 
 # one lock scheme for the runner and the tests: a run and a test session never share a domain
 from fjm_controller.runner import claim_domain_id
@@ -31,6 +32,7 @@ from fjm_controller.runner import claim_domain_id
 def pytest_configure(config):
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_STATIC_PEERS', None)
+    use_loopback_profile(os.environ)    # the nodes and the in-process probes: data over UDP on loopback
     if 'FJM_TEST_DOMAIN_ID' in os.environ:
         os.environ['ROS_DOMAIN_ID'] = os.environ['FJM_TEST_DOMAIN_ID']
     else:

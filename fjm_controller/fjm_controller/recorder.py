@@ -42,6 +42,7 @@ import argparse
 import datetime
 import importlib
 import math
+import os
 import signal
 import sys
 import time
@@ -49,6 +50,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
+
+from fjm_description.dds_env import use_loopback_profile
 
 #: The topic contract of the stack (README), with the ROS 2 message type of each topic.
 CONTRACT_TOPICS: dict[str, str] = {
@@ -453,6 +456,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stop['signal'] = signum
 
     # Our own handlers: rclpy's would shut the context down before the bag is closed.
+    use_loopback_profile(os.environ)   # before the participant exists (fjm_description.dds_env)
     rclpy.init(args=['fjm-record'] + argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)

@@ -50,6 +50,7 @@ from typing import Any, Sequence
 
 from fjm_controller.recorder import DIAGNOSTIC_NAME, parse_topics
 from fjm_controller.supervisor import FAULT_CODES, TRANSIENT_FAULTS
+from fjm_description.dds_env import use_loopback_profile
 
 #: Executables the runner starts: role -> (package, executable).
 EXECUTABLES = {
@@ -130,6 +131,7 @@ def child_environment(base: dict[str, str], discovery_range: str, log_dir: Path)
     if discovery_range == 'LOCALHOST':
         # static peers would send traffic to other hosts even with LOCALHOST discovery
         env.pop('ROS_STATIC_PEERS', None)
+    use_loopback_profile(env)      # on one host: data over UDP on loopback (fjm_description.dds_env)
     lock = None
     if not env.get('ROS_DOMAIN_ID', '').strip():
         domain, lock = claim_domain_id()
@@ -372,6 +374,7 @@ class Probe:
             os.environ[key] = env[key]
         if 'ROS_STATIC_PEERS' not in env:
             os.environ.pop('ROS_STATIC_PEERS', None)
+        use_loopback_profile(os.environ)
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions

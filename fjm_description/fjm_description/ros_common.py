@@ -27,7 +27,10 @@ to the plain modules. The API is kept stable for every node:
 Importing this module sets ``OPENBLAS_NUM_THREADS=1`` unless already set: a node imports
 it before numpy, and OpenBLAS worker threads busy-wait after every small matrix product --
 the controller's 4x4 observer took 55-95 % of a core at 400 Hz with them, 15 % without
-(measured). Import it before anything that imports numpy.
+(measured). Import it before anything that imports numpy. On one host
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) it also points Fast DDS at
+``config/fastdds_loopback.xml`` unless a profile is set (:mod:`fjm_description.dds_env`:
+without it, another process's start could stall a publishing node for 333 ms).
 
 Units are SI (REP-103): rad, rad/s, V, N*m, s.
 """
@@ -48,6 +51,10 @@ from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from fjm_description.config import RANGES, ConfigError, Range, check_message, default_parameters  # noqa: E402
+from fjm_description.dds_env import use_loopback_profile  # noqa: E402
+
+# before any participant exists: on one host, user data over UDP, not shared memory (dds_env)
+use_loopback_profile(os.environ)
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult  # noqa: E402
