@@ -713,7 +713,10 @@ def run_nodes(name: str, makers: Sequence[tuple[Callable[[], Any], Optional[Call
             # a sim hung there once, in EventHandler.__exit__ holding the GIL, until faulthandler's
             # exit 1 (a fresh-clone CI run, 22 Dec)
             stop.phase = 'executor shutdown'
-            executor.shutdown(1.0)
+            try:
+                executor.shutdown(1.0)
+            except Exception as exc:  # the nodes are destroyed and rclpy shut down all the same
+                print(f'{name}: executor shutdown: {exc}', file=sys.stderr)
         for node, _ in reversed(nodes):
             stop.phase = f'{node.get_name()}: destroy_node'
             node.destroy_node()
